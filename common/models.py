@@ -1,0 +1,145 @@
+"""Wire and file models: the plan and what it is made of. Versioned, frozen, extra fields refused.
+
+Lengths are metres and angles radians unless a field's name says otherwise (``_mm``, ``_deg``).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.camera import CameraModel
+
+__all__ = [
+    "PLAN_SCHEMA",
+    "PLAN_VERSION",
+    "PartInfo",
+    "PatchReport",
+    "Plan",
+    "PlanMetrics",
+    "PlanSettings",
+    "Viewpoint",
+]
+
+PLAN_SCHEMA = "vantage.plan"
+PLAN_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+SearchMethod = Literal["auto", "bo", "exp"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PlanSettings(_Model):
+    """Everything besides the part and camera that determines a plan."""
+
+    seed: int = 0
+    #: Stage-2 search for K: exponential, Bayesian optimisation, or chosen per patch.
+    search: SearchMethod = "auto"
+    #: Points of the planning sample per FOV circle (sets the sampling density).
+    points_per_fov: Annotated[float, Field(gt=4)] = 100.0
+    #: Largest angle between a surface normal and the ray to the camera that counts as imaged.
+    max_incidence_deg: Annotated[float, Field(gt=0, lt=90)] = 60.0
+    #: Shrink of the FOV radius during segmentation, in sample spacings (see README).
+    fov_margin_spacings: Annotated[float, Field(ge=0)] = 0.25
+    #: Largest tilt of the occlusion search from a segment's mean normal.
+    theta_max_deg: Annotated[float, Field(gt=0, le=89)] = 45.0
+    #: Number of viewpoint regions (paper: 6).
+    regions: Annotated[int, Field(ge=1)] = 6
+    #: Density of the independent verification sample (points per mm²).
+    verify_points_per_mm2: Annotated[float, Field(gt=0)] = 10.0
+
+
+class PartInfo(_Model):
+    """The part as loaded: source file identity and size after unit conversion."""
+
+    name: str
+    file: str
+    sha256: str
+    units: str
+    faces: int
+    area_mm2: float
+    repairs: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+
+
+class Viewpoint(_Model):
+    """One camera pose of the plan, in the part's frame."""
+
+    id: int
+    #: Camera centre (m).
+    position: Vec3
+    #: Unit optical axis, from the camera toward the part.
+    direction: Vec3
+    #: Unit image-up vector, orthogonal to ``direction``; fixes the camera's roll.
+    up: Vec3
+    #: Distance from the camera to its focal plane along ``direction`` (m).
+    focus_distance: float
+    region: str
+    #: Position in the visiting sequence, 0 first.
+    order: int
+    planar_patch: int
+    #: Points of the planning sample this viewpoint is responsible for.
+    points: int
+    #: Points of its segment it cannot image (0 unless no clear viewpoint was found).
+    hidden_points: int = 0
+    #: Tilt from the segment's mean normal chosen by the occlusion search (deg).
+    tilt_deg: float = 0.0
+
+
+class PatchReport(_Model):
+    """How stage 2 segmented one planar patch."""
+
+    patch: int
+    points: int
+    method: Literal["bo", "exp"]
+    iterations: int
+    tried_k: tuple[int, ...]
+    segments: int
+    search_cv: float
+    splits: int
+
+
+class PlanMetrics(_Model):
+    """What the plan achieves, measured; the coverage is verified independently of the plan."""
+
+    viewpoints: int
+    planar_patches: int
+    sample_points: int
+    #: Share of the area verified imaged in focus, unoccluded, within the incidence limit (0–1).
+    coverage: float
+    uncovered_mm2: float
+    #: Eq. 4 over all final segments: share of points outside their own viewpoint's view.
+    constraint_violation: float
+    #: Eq. 5 over all final segments.
+    packing_efficiency: float
+    planar_iterations: int
+    planar_tried_k: tuple[int, ...]
+    fov_iterations: int
+    patches: tuple[PatchReport, ...]
+    #: Viewpoints whose segment stays partly hidden after the occlusion search.
+    occluded_viewpoints: tuple[int, ...]
+    #: Segments halved because no clear viewpoint existed for them whole.
+    occlusion_splits: int
+
+
+class Plan(_Model):
+    """A complete inspection plan: what was planned, with what, the poses, and the metrics."""
+
+    schema_: Literal["vantage.plan"] = Field(PLAN_SCHEMA, alias="schema")
+    version: Literal[1] = PLAN_VERSION
+    software: str
+    part: PartInfo
+    camera: CameraModel
+    settings: PlanSettings
+    viewpoints: tuple[Viewpoint, ...]
+    metrics: PlanMetrics
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    def to_json(self) -> str:
+        """The plan file's text: stable key order, so equal plans are equal bytes."""
+        return self.model_dump_json(by_alias=True, indent=2) + "\n"

@@ -1,0 +1,69 @@
+"""Ray casting against a part (open3d's Embree scene): line-of-sight and closest faces."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from common.types import Bools, Points
+
+if TYPE_CHECKING:
+    from common.mesh import InspectionMesh
+
+__all__ = ["RayCaster"]
+
+#: Extra distance a ray may travel past its target before the target counts as hidden (m).
+#: open3d casts in float32; 10 µm is far above its error at a 0.3 m stand-off.
+HIT_TOLERANCE_M = 1e-5
+
+
+class RayCaster:
+    """A ray-casting scene over one mesh, built once and queried many times.
+
+    The part is shifted to its bounding-box centre inside the scene, so float32 keeps
+    sub-micrometre precision wherever the part sits in the world.
+    """
+
+    def __init__(self, vertices: Points, faces: np.ndarray) -> None:
+        import open3d as o3d
+
+        self._offset = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(
+            o3d.core.Tensor((vertices - self._offset).astype(np.float32)),
+            o3d.core.Tensor(faces.astype(np.uint32)),
+        )
+        self._o3c = o3d.core
+
+    @classmethod
+    def for_mesh(cls, mesh: InspectionMesh) -> RayCaster:
+        """Build the scene of an `InspectionMesh`."""
+        return cls(mesh.vertices, mesh.faces)
+
+    def first_hit_distance(self, origins: Points, directions: Points) -> np.ndarray:
+        """Distance (m) along each unit ray to the first surface hit, ``inf`` on a miss."""
+        if len(origins) == 0:
+            return np.empty(0)
+        rays = np.hstack([origins - self._offset, directions]).astype(np.float32)
+        hits = self._scene.cast_rays(self._o3c.Tensor(rays))
+        return hits["t_hit"].numpy().astype(np.float64)
+
+    def line_of_sight(self, origins: Points, targets: Points) -> Bools:
+        """Whether each target is seen from its origin: no surface hit before reaching it.
+
+        Parameters
+        ----------
+        origins, targets : (n, 3) float, metres
+            Camera positions and surface points, paired row by row.
+        """
+        delta = targets - origins
+        dist = np.linalg.norm(delta, axis=1)
+        directions = delta / np.maximum(dist, 1e-12)[:, None]
+        return self.first_hit_distance(origins, directions) >= dist - HIT_TOLERANCE_M
+
+    def closest_faces(self, points: Points) -> np.ndarray:
+        """Index of the triangle nearest each point, (n,) int64."""
+        query = self._o3c.Tensor((points - self._offset).astype(np.float32))
+        result = self._scene.compute_closest_points(query)
+        return result["primitive_ids"].numpy().astype(np.int64)

@@ -1,0 +1,290 @@
+"""The planning pipeline, composed once: sample → planar patches → FOV segments → viewpoints →
+occlusion → regions and order → verified coverage.
+
+`vantage plan` runs it in process; the cluster's job DAG runs the same stage functions.
+Each stage is a pure function of its inputs and a seed derived from the job seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.camera import CameraModel
+from common.coverage import CoverageReport, verify_coverage
+from common.imaging import paired_view_masks
+from common.mesh import InspectionMesh
+from common.models import PartInfo, PatchReport, Plan, PlanMetrics, PlanSettings, Viewpoint
+from common.raycast import RayCaster
+from common.sampling import SurfaceSample, planning_density, poisson_disk_sample, sample_spacing
+from common.seeding import derive_seed
+from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
+from services.segmenter.planar import PlanarSegmentation, segment_planar
+from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_views
+from services.viewpoint.placement import up_vectors
+from services.viewpoint.regions import assign_regions, traversal_order
+
+__all__ = ["STAGES", "PlanRun", "plan_part"]
+
+#: Stage names, in order, as reported in timings and progress.
+STAGES = ("sample", "planar", "fov", "viewpoints", "regions", "coverage")
+
+#: Seed streams, so each stage's randomness is independent of the others'.
+_SAMPLE, _PLANAR, _FOV, _OCCLUSION, _REGIONS, _VERIFY = range(6)
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass
+class PlanRun:
+    """A plan with what produced it: timings (s) and the arrays behind the pictures."""
+
+    plan: Plan
+    timings: dict[str, float]
+    sample: SurfaceSample
+    patch_labels: np.ndarray  # (n,), planar patch per sample point
+    view_of_point: np.ndarray  # (n,), viewpoint id per sample point
+    coverage: CoverageReport
+    stage_details: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def planning_seconds(self) -> float:
+        """Seconds of the planning stages, without the verification."""
+        return sum(t for s, t in self.timings.items() if s != "coverage")
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    """Progress callback that shows nothing."""
+
+
+def plan_part(
+    mesh: InspectionMesh,
+    camera: CameraModel,
+    settings: PlanSettings,
+    *,
+    software: str = "vantage",
+    progress: Progress = _no_progress,
+) -> PlanRun:
+    """Plan the inspection of ``mesh`` with ``camera``: the paper's method, made strict.
+
+    The same mesh, camera and settings (seed included) give the same plan, byte for byte.
+    """
+    timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(name: str) -> Iterator[None]:
+        progress(name, 0, 1)
+        start = time.perf_counter()
+        yield
+        timings[name] = time.perf_counter() - start
+        progress(name, 1, 1)
+
+    seed = settings.seed
+    max_inc = math.radians(settings.max_incidence_deg)
+    density = planning_density(camera, settings.points_per_fov)
+
+    with stage("sample"):
+        sample = poisson_disk_sample(mesh, density, seed=derive_seed(seed, _SAMPLE))
+        caster = RayCaster.for_mesh(mesh)
+    points, normals = sample.points, sample.normals
+
+    with stage("planar"):
+        planar = segment_planar(
+            points,
+            normals,
+            camera,
+            max_incidence_rad=max_inc,
+            neighbour_m=4 * sample_spacing(density),
+            seed=derive_seed(seed, _PLANAR),
+        )
+
+    fov_settings = FovSettings(
+        density_per_m2=density,
+        max_incidence_rad=max_inc,
+        fov_margin_m=settings.fov_margin_spacings * sample_spacing(density),
+        search=settings.search,
+    )
+    with stage("fov"):
+        patches = _segment_patches(points, normals, planar, camera, fov_settings, seed, progress)
+    segments = _segments_of(planar, patches)
+
+    with stage("viewpoints"):
+        placed = place_views(
+            points,
+            normals,
+            segments,
+            camera,
+            caster,
+            OcclusionSettings(
+                max_incidence_rad=max_inc, theta_max_rad=math.radians(settings.theta_max_deg)
+            ),
+            seed=derive_seed(seed, _OCCLUSION),
+        )
+    positions = np.array([p.position for p in placed])
+    directions = np.array([p.direction for p in placed])
+
+    with stage("regions"):
+        regions = assign_regions(
+            positions, directions, k=settings.regions, seed=derive_seed(seed, _REGIONS)
+        )
+        order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
+        ups = up_vectors(directions)
+
+    with stage("coverage"):
+        coverage = verify_coverage(
+            mesh,
+            positions,
+            directions,
+            camera,
+            caster,
+            max_incidence_rad=max_inc,
+            density_per_m2=settings.verify_points_per_mm2 * 1e6,
+            seed=derive_seed(seed, _VERIFY),
+        )
+
+    view_of_point = np.empty(len(points), dtype=np.int64)
+    patch_of_view = _patch_of_views(placed, planar.labels)
+    for i, view in enumerate(placed):
+        view_of_point[view.members] = i
+    cv, pe = _final_cv_pe(points, normals, placed, view_of_point, camera, caster, density, max_inc)
+    viewpoints = tuple(
+        Viewpoint(
+            id=i,
+            position=_vec(view.position),
+            direction=_vec(view.direction),
+            up=_vec(ups[i]),
+            focus_distance=camera.standoff_m,
+            region=regions.name_of(i),
+            order=int(order[i]),
+            planar_patch=int(patch_of_view[i]),
+            points=len(view.members),
+            hidden_points=view.hidden,
+            tilt_deg=round(math.degrees(view.theta_rad), 6),
+        )
+        for i, view in enumerate(placed)
+    )
+    metrics = PlanMetrics(
+        viewpoints=len(viewpoints),
+        planar_patches=planar.k,
+        sample_points=len(points),
+        coverage=round(coverage.coverage, 6),
+        uncovered_mm2=round(coverage.uncovered_m2 * 1e6, 3),
+        constraint_violation=round(cv, 6),
+        packing_efficiency=round(pe, 6),
+        planar_iterations=planar.iterations,
+        planar_tried_k=planar.tried,
+        fov_iterations=sum(p.iterations for p in patches),
+        patches=tuple(
+            PatchReport(
+                patch=i,
+                points=int((planar.labels == i).sum()),
+                method=p.method,
+                iterations=p.iterations,
+                tried_k=p.tried,
+                segments=p.k,
+                search_cv=round(p.search_cv, 6),
+                splits=p.splits,
+            )
+            for i, p in enumerate(patches)
+        ),
+        occluded_viewpoints=tuple(i for i, v in enumerate(placed) if v.hidden),
+        occlusion_splits=len(placed) - len(segments),
+    )
+    plan = Plan(
+        software=software,
+        part=_part_info(mesh),
+        camera=camera,
+        settings=settings,
+        viewpoints=viewpoints,
+        metrics=metrics,
+    )
+    return PlanRun(plan, timings, sample, planar.labels, view_of_point, coverage)
+
+
+def _segment_patches(
+    points: np.ndarray,
+    normals: np.ndarray,
+    planar: PlanarSegmentation,
+    camera: CameraModel,
+    settings: FovSettings,
+    seed: int,
+    progress: Progress,
+) -> list[PatchSegmentation]:
+    """Stage 2 over every planar patch; each patch is an independent shard with its own seed."""
+    out = []
+    for patch in range(planar.k):
+        members = np.flatnonzero(planar.labels == patch)
+        out.append(
+            segment_patch(
+                points[members],
+                normals[members],
+                camera,
+                settings,
+                seed=derive_seed(seed, _FOV, patch),
+            )
+        )
+        progress("fov", patch + 1, planar.k)
+    return out
+
+
+def _segments_of(planar: PlanarSegmentation, patches: list[PatchSegmentation]) -> list[np.ndarray]:
+    """Sample indices of every FOV segment, patch by patch."""
+    segments: list[np.ndarray] = []
+    for patch, seg in enumerate(patches):
+        members = np.flatnonzero(planar.labels == patch)
+        segments += [members[seg.labels == label] for label in range(seg.k)]
+    return segments
+
+
+def _patch_of_views(placed: list[PlacedView], patch_labels: np.ndarray) -> np.ndarray:
+    """The planar patch each viewpoint's segment came from."""
+    return np.array([int(patch_labels[v.members[0]]) for v in placed], dtype=np.int64)
+
+
+def _final_cv_pe(
+    points: np.ndarray,
+    normals: np.ndarray,
+    placed: list[PlacedView],
+    view_of_point: np.ndarray,
+    camera: CameraModel,
+    caster: RayCaster,
+    density: float,
+    max_inc: float,
+) -> tuple[float, float]:
+    """Eqs. 4 and 5 over the final segments, each against the viewpoint actually chosen."""
+    positions = np.array([p.position for p in placed])[view_of_point]
+    directions = np.array([p.direction for p in placed])[view_of_point]
+    imaged = paired_view_masks(
+        positions, directions, points, normals, camera, max_incidence_rad=max_inc
+    ).imaged
+    imaged &= caster.line_of_sight(positions, points)
+    k = len(placed)
+    counts = np.bincount(view_of_point, minlength=k)
+    inside = np.bincount(view_of_point, weights=imaged, minlength=k)
+    cv = float(np.mean((counts - inside) / counts))
+    pe = float(np.mean(inside / (density * camera.fov_area_m2)))
+    return cv, pe
+
+
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    """A 3-vector as plain floats rounded to 1e-12 (sub-picometre), for a stable file."""
+    return (round(float(v[0]), 12), round(float(v[1]), 12), round(float(v[2]), 12))
+
+
+def _part_info(mesh: InspectionMesh) -> PartInfo:
+    """The part's identity and size for the plan file."""
+    return PartInfo(
+        name=mesh.name,
+        file=mesh.name,
+        sha256=mesh.source_sha256,
+        units=mesh.units,
+        faces=len(mesh.faces),
+        area_mm2=round(mesh.area_m2 * 1e6, 6),
+        repairs=mesh.report.fixes,
+        warnings=mesh.report.warnings,
+    )
