@@ -21,9 +21,13 @@ def kmeans_labels(features: np.ndarray, k: int, *, seed: int, n_init: int = 1) -
     if k <= 1:
         return np.zeros(len(features), dtype=np.int64)
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
     model = KMeans(n_clusters=k, init="k-means++", n_init=n_init, random_state=seed)
-    raw = model.fit_predict(features)
+    # segments hold hundreds to thousands of points: one thread beats waking a pool, and it
+    # leaves the other cores to other shards
+    with threadpool_limits(1):
+        raw = model.fit_predict(features)
     # renumber by first appearance; also drops empty clusters
     _, first = np.unique(raw, return_index=True)
     order = np.argsort(first)

@@ -77,12 +77,12 @@ def plan_part(
     timings: dict[str, float] = {}
 
     @contextmanager
-    def stage(name: str) -> Iterator[None]:
-        progress(name, 0, 1)
+    def stage(name: str, *, steps: int = 1) -> Iterator[None]:
+        progress(name, 0, steps)
         start = time.perf_counter()
         yield
         timings[name] = time.perf_counter() - start
-        progress(name, 1, 1)
+        progress(name, steps, steps)
 
     seed = settings.seed
     max_inc = math.radians(settings.max_incidence_deg)
@@ -109,7 +109,7 @@ def plan_part(
         fov_margin_m=settings.fov_margin_spacings * sample_spacing(density),
         search=settings.search,
     )
-    with stage("fov"):
+    with stage("fov", steps=planar.k):
         patches = _segment_patches(points, normals, planar, camera, fov_settings, seed, progress)
     segments = _segments_of(planar, patches)
 

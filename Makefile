@@ -1,0 +1,32 @@
+# Two commands on a new machine:  make demo  (plan a part, write out/)  and  make test.
+# Both create the environment themselves: uv from PyPI when missing, the locked dependencies,
+# and the system library open3d needs.
+
+UV := $(shell command -v uv 2>/dev/null || echo .tools/bin/uv)
+OUT ?= out
+
+.PHONY: setup demo test bench lint clean
+
+.tools/bin/uv:
+	python3 -m venv .tools
+	.tools/bin/pip install --quiet uv
+
+setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
+	@sh scripts/ensure-system-deps.sh
+	@$(UV) sync --locked --quiet
+
+demo: setup
+	$(UV) run vantage plan hollow_cylinder --out $(OUT)/plan.json --plot $(OUT)/plan.png
+
+test: setup
+	$(UV) run pytest -q
+
+bench: setup
+	$(UV) run vantage bench --table2 --json $(OUT)/bench.json
+
+lint: setup
+	$(UV) run ruff check .
+	$(UV) run ruff format --check .
+
+clean:
+	rm -rf $(OUT) .pytest_cache
