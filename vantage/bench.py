@@ -33,24 +33,26 @@ def bench_parts(
         run = plan_part(mesh, camera, settings)
         m = run.plan.metrics
         paper = PAPER_VIEWPOINTS.get(mesh.name)
-        rows.append({
-            "part": mesh.name,
-            "faces": len(mesh.faces),
-            "area_mm2": round(mesh.area_m2 * 1e6, 1),
-            "points": m.sample_points,
-            "planar_patches": m.planar_patches,
-            "viewpoints": m.viewpoints,
-            "paper_viewpoints": paper,
-            "viewpoints_vs_paper": round(m.viewpoints / paper, 3) if paper else None,
-            "packing_efficiency": m.packing_efficiency,
-            "constraint_violation": m.constraint_violation,
-            "coverage": m.coverage,
-            "uncovered_mm2": m.uncovered_mm2,
-            "planar_iterations": m.planar_iterations,
-            "fov_iterations": m.fov_iterations,
-            "seconds": {s: round(run.timings[s], 4) for s in STAGES},
-            "planning_seconds": round(run.planning_seconds, 4),
-        })
+        rows.append(
+            {
+                "part": mesh.name,
+                "faces": len(mesh.faces),
+                "area_mm2": round(mesh.area_m2 * 1e6, 1),
+                "points": m.sample_points,
+                "planar_patches": m.planar_patches,
+                "viewpoints": m.viewpoints,
+                "paper_viewpoints": paper,
+                "viewpoints_vs_paper": round(m.viewpoints / paper, 3) if paper else None,
+                "packing_efficiency": m.packing_efficiency,
+                "constraint_violation": m.constraint_violation,
+                "coverage": m.coverage,
+                "uncovered_mm2": m.uncovered_mm2,
+                "planar_iterations": m.planar_iterations,
+                "fov_iterations": m.fov_iterations,
+                "seconds": {s: round(run.timings[s], 4) for s in STAGES},
+                "planning_seconds": round(run.planning_seconds, 4),
+            }
+        )
     return rows
 
 
@@ -72,16 +74,25 @@ def bench_table2(camera: CameraModel, *, seed: int) -> list[dict[str, Any]]:
         mesh = regular_polygon(sides, area_mm2 * 1e-6, name=name)
         density = planning_density(cam)
         sample = poisson_disk_sample(mesh, density, seed=seed)
-        row: dict[str, Any] = {"shape": name, "area_mm2": area_mm2, "fov_mm2": fov_mm2,
-                               "points": len(sample)}
+        row: dict[str, Any] = {
+            "shape": name,
+            "area_mm2": area_mm2,
+            "fov_mm2": fov_mm2,
+            "points": len(sample),
+        }
         for method in ("bo", "exp"):
-            settings = FovSettings(density_per_m2=density, max_incidence_rad=math.radians(60),
-                                   search=method)  # type: ignore[arg-type]
+            settings = FovSettings(
+                density_per_m2=density, max_incidence_rad=math.radians(60), search=method
+            )  # type: ignore[arg-type]
             seg = segment_patch(sample.points, sample.normals, cam, settings, seed=seed)
-            row[method] = {"iterations": seg.iterations, "k": seg.k,
-                           "search_cv_percent": round(100 * seg.search_cv, 3),
-                           "splits": seg.splits, "final_cv_percent": 0.0,
-                           "packing_efficiency": round(seg.pe, 4)}
+            row[method] = {
+                "iterations": seg.iterations,
+                "k": seg.k,
+                "search_cv_percent": round(100 * seg.search_cv, 3),
+                "splits": seg.splits,
+                "final_cv_percent": 0.0,
+                "packing_efficiency": round(seg.pe, 4),
+            }
         rows.append(row)
     return rows
 
@@ -105,16 +116,32 @@ def _print_parts(rows: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     table = Table(title="vantage bench: paper method, strict CV = 0 (seconds per stage)")
-    for col in ("part", "points", "patches", "views", "paper", "×paper", "PE", "CV",
-                "coverage", *STAGES, "plan s"):
+    for col in (
+        "part",
+        "points",
+        "patches",
+        "views",
+        "paper",
+        "×paper",
+        "PE",
+        "CV",
+        "coverage",
+        *STAGES,
+        "plan s",
+    ):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
-            r["part"], str(r["points"]), str(r["planar_patches"]), str(r["viewpoints"]),
+            r["part"],
+            str(r["points"]),
+            str(r["planar_patches"]),
+            str(r["viewpoints"]),
             str(r["paper_viewpoints"] or "–"),
             f"{r['viewpoints_vs_paper']:.2f}" if r["viewpoints_vs_paper"] else "–",
-            f"{r['packing_efficiency']:.3f}", f"{r['constraint_violation']:.4f}",
-            f"{r['coverage']:.2%}", *(f"{r['seconds'][s]:.3f}" for s in STAGES),
+            f"{r['packing_efficiency']:.3f}",
+            f"{r['constraint_violation']:.4f}",
+            f"{r['coverage']:.2%}",
+            *(f"{r['seconds'][s]:.3f}" for s in STAGES),
             f"{r['planning_seconds']:.3f}",
         )
     _console().print(table)
@@ -124,14 +151,30 @@ def _print_table2(rows: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     table = Table(title="Table 2 rebuilt: BO vs exponential search (CV before the split repair)")
-    for col in ("shape", "area mm²", "FOV mm²", "points", "BO it", "BO K", "BO CV %",
-                "exp it", "exp K", "exp CV %"):
+    for col in (
+        "shape",
+        "area mm²",
+        "FOV mm²",
+        "points",
+        "BO it",
+        "BO K",
+        "BO CV %",
+        "exp it",
+        "exp K",
+        "exp CV %",
+    ):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
-            r["shape"], f"{r['area_mm2']:.0f}", f"{r['fov_mm2']:.1f}", str(r["points"]),
-            str(r["bo"]["iterations"]), str(r["bo"]["k"]), f"{r['bo']['search_cv_percent']:.2f}",
-            str(r["exp"]["iterations"]), str(r["exp"]["k"]),
+            r["shape"],
+            f"{r['area_mm2']:.0f}",
+            f"{r['fov_mm2']:.1f}",
+            str(r["points"]),
+            str(r["bo"]["iterations"]),
+            str(r["bo"]["k"]),
+            f"{r['bo']['search_cv_percent']:.2f}",
+            str(r["exp"]["iterations"]),
+            str(r["exp"]["k"]),
             f"{r['exp']['search_cv_percent']:.2f}",
         )
     _console().print(table)
@@ -141,8 +184,9 @@ def run_bench(args: argparse.Namespace) -> int:
     """Run the benchmark the arguments ask for; print the table(s) and the JSON."""
     camera = CameraModel.preset("paper")
     settings = PlanSettings(seed=args.seed)
-    specs: list[Any] = (read_manifest(args.manifest) if args.manifest
-                        else list(bundled_parts().values()))
+    specs: list[Any] = (
+        read_manifest(args.manifest) if args.manifest else list(bundled_parts().values())
+    )
     if args.parts:
         wanted = set(args.parts.split(","))
         specs = [s for s in specs if s.name in wanted]

@@ -17,7 +17,12 @@ DATA_DIR = Path(__file__).parent / "data" / "parts"
 #: Viewpoints the paper's own code yields at 1 point/mm² with exponential search, measured on a
 #: 2-core machine (issue 2): the anchor Vantage must stay within 15 % of.
 PAPER_VIEWPOINTS = {
-    "wing": 49, "sphere": 41, "ring": 57, "bulkhead": 57, "cylinder": 36, "t_stiffener": 63,
+    "wing": 49,
+    "sphere": 41,
+    "ring": 57,
+    "bulkhead": 57,
+    "cylinder": 36,
+    "t_stiffener": 63,
 }
 
 
@@ -43,7 +48,9 @@ def read_manifest(path: str | Path) -> list[PartSpec]:
         return [PartSpec(e["name"], path.parent / e["file"], e["units"]) for e in entries]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise MeshLoadError(
-            path, "bad_manifest", f"cannot read the parts manifest ({exc!r})",
+            path,
+            "bad_manifest",
+            f"cannot read the parts manifest ({exc!r})",
             'give a JSON file with "parts": [{"name", "file", "units"}, ...]',
         ) from exc
 
@@ -63,8 +70,12 @@ def resolve(part: str, units: str | None) -> tuple[PartSpec, bool]:
     path = Path(part)
     if path.suffix and (path.exists() or units is not None):
         if units is None:
-            raise MeshLoadError(path, "units", "no units given for a mesh file",
-                                "pass --units mm|cm|m|in: mesh files carry no units")
+            raise MeshLoadError(
+                path,
+                "units",
+                "no units given for a mesh file",
+                "pass --units mm|cm|m|in: mesh files carry no units",
+            )
         return PartSpec(path.stem, path, units), False
     bundled = bundled_parts()
     if part in bundled:
@@ -73,5 +84,9 @@ def resolve(part: str, units: str | None) -> tuple[PartSpec, bool]:
     if part in GENERATED:
         return PartSpec(part, Path(part), "m"), True
     known = ", ".join([*bundled, *GENERATED])
-    raise MeshLoadError(path, "missing", f"no such file or bundled part {part!r}",
-                        f"give a mesh file path with --units, or one of: {known}")
+    raise MeshLoadError(
+        path,
+        "missing",
+        f"no such file or bundled part {part!r}",
+        f"give a mesh file path with --units, or one of: {known}",
+    )

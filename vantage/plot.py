@@ -132,7 +132,14 @@ def render_plan(
             Line2D([], [], ls="", marker="o", ms=4, color=_COVERED, label="covered"),
             Line2D([], [], ls="", marker="o", ms=4, color=_UNCOVERED, label="uncovered"),
             Line2D(
-                [], [], ls="", marker="o", ms=4, mfc="none", mec=_UNCOVERED, label="uncovered, far"
+                [],
+                [],
+                ls="",
+                marker="o",
+                ms=4,
+                mfc="none",
+                mec=_UNCOVERED,
+                label="uncovered, far side",
             ),
         ],
         loc="upper right",

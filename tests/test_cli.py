@@ -1,0 +1,77 @@
+"""The ``vantage`` command as a user runs it: real parts, real files, exit codes and messages."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.models import Plan
+from vantage.cli import main
+
+FAST = ["--points-per-fov", "40"]
+
+
+def test_plan_bundled_part_writes_valid_plan_and_timings(tmp_path: Path) -> None:
+    out = tmp_path / "plan.json"
+    assert main(["plan", "cylinder", "--quiet", "--out", str(out), *FAST]) == 0
+    plan = Plan.model_validate_json(out.read_text())
+    assert plan.part.name == "cylinder"
+    assert plan.part.units == "mm"
+    assert plan.metrics.viewpoints == len(plan.viewpoints) > 0
+    assert plan.metrics.constraint_violation == 0.0
+    assert sorted(v.order for v in plan.viewpoints) == list(range(len(plan.viewpoints)))
+    timings = json.loads(out.with_suffix(".timings.json").read_text())
+    assert set(timings) == {"sample", "planar", "fov", "viewpoints", "regions", "coverage"}
+
+
+def test_plan_file_needs_units_and_reports_bad_units(tmp_path: Path, capsys) -> None:
+    part = Path(__file__).parents[1] / "vantage" / "data" / "parts" / "wing_2k.stl"
+    assert main(["plan", str(part), "--quiet", "--out", str(tmp_path / "p.json")]) == 2
+    assert "--units" in capsys.readouterr().err
+    assert main(["plan", str(part), "--units", "mm", "--out", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert "wing_2k.stl" in err and "--units m" in err
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_plan_reports_unreadable_file(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "broken.stl"
+    bad.write_bytes(b"solid nothing\nthis is not an stl\n")
+    assert main(["plan", str(bad), "--units", "mm", "--out", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert "broken.stl" in err
+
+
+def test_unknown_part_lists_the_known_ones(capsys) -> None:
+    assert main(["plan", "no_such_part"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_part" in err and "wing" in err and "hollow_cylinder" in err
+
+
+def test_camera_file(tmp_path: Path, capsys) -> None:
+    cam = tmp_path / "cam.yaml"
+    cam.write_text(
+        "sensor_width_mm: 35.7\nsensor_height_mm: 23.8\nsensor_width_px: 9504\n"
+        "sensor_height_px: 6336\nmagnification: 0.5\nroi_width_px: 2000\nroi_height_px: 1000\n"
+        "f_number: 8\ncoc_mm: 0.01\nstandoff_mm: 200\n"
+    )
+    assert main(["camera", str(cam)]) == 0
+    optics = json.loads(capsys.readouterr().out)
+    assert optics["fov_diameter_mm"] == pytest.approx(1000 * 23.8 / 6336 / 0.5)
+    assert optics["dof_mm"] == pytest.approx(2 * 8 * 0.01 * 1.5 / 0.25)
+
+
+def test_help_does_not_import_heavy_libraries() -> None:
+    code = (
+        "import sys, contextlib, io\n"
+        "from vantage.cli import main\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "    main(['--help'])\n"
+        "print(sorted(m for m in ('open3d', 'sklearn', 'skopt', 'trimesh') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
