@@ -56,18 +56,22 @@ def bench_parts(
     return rows
 
 
-def bench_table2(camera: CameraModel, *, seed: int) -> list[dict[str, Any]]:
+def bench_table2(
+    camera: CameraModel, *, seed: int, shapes: tuple[str, ...] | None = None
+) -> list[dict[str, Any]]:
     """Rebuild the paper's Table 2: BO vs exponential search on flat regular polygons.
 
     Each shape is sampled at 100 points per FOV circle; the camera keeps the paper's optics but
     its magnification is changed to give the table's FOV area.
     """
     from common.sampling import planning_density, poisson_disk_sample
-    from services.segmenter.fov import FovSettings, segment_patch
+    from services.segmenter.fov import FovSettings, score, segment_patch
     from vantage.shapes import TABLE2, regular_polygon
 
     rows = []
     for name, sides, area_mm2, fov_mm2 in TABLE2:
+        if shapes is not None and name not in shapes:
+            continue
         diameter_m = 2 * math.sqrt(fov_mm2 / math.pi) * 1e-3
         footprint = camera.roi_width_px * camera.pixel_pitch_m
         cam = camera.model_copy(update={"magnification": footprint / diameter_m})
@@ -85,6 +89,7 @@ def bench_table2(camera: CameraModel, *, seed: int) -> list[dict[str, Any]]:
                 density_per_m2=density, max_incidence_rad=math.radians(60), search=method
             )  # type: ignore[arg-type]
             seg = segment_patch(sample.points, sample.normals, cam, settings, seed=seed)
+            final = score(sample.points, sample.normals, seg.labels, cam, settings)
             row[method] = {
                 "iterations": seg.iterations,
                 "k": seg.k,

@@ -1,0 +1,41 @@
+"""``vantage bench``: the table and JSON a user reads, on real parts."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from common.camera import CameraModel
+from vantage.bench import bench_table2
+from vantage.cli import main
+
+
+def test_bench_prints_table_and_json_and_writes_file(tmp_path, capsys) -> None:
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--parts", "cylinder,t_stiffener", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "t_stiffener" in printed.split("{", 1)[0]  # the table comes first
+    result = json.loads(printed[printed.index("\n{") + 1 :])
+    assert result == json.loads(out.read_text())
+    rows = {r["part"]: r for r in result["parts"]}
+    assert set(rows) == {"cylinder", "t_stiffener"}
+    for row in rows.values():
+        assert row["constraint_violation"] == 0.0
+        assert row["coverage"] >= 0.995
+        assert row["viewpoints_vs_paper"] == round(row["viewpoints"] / row["paper_viewpoints"], 3)
+        stages = row["seconds"]
+        assert math.isclose(
+            row["planning_seconds"], sum(v for k, v in stages.items() if k != "coverage"),
+            abs_tol=2e-3,
+        )
+
+
+def test_table2_square_compares_bo_and_exponential_search() -> None:
+    (row,) = bench_table2(CameraModel.preset("paper"), seed=0, shapes=("square",))
+    assert row["shape"] == "square" and row["fov_mm2"] == 10.7
+    for method in ("bo", "exp"):
+        result = row[method]
+        assert result["iterations"] >= 1
+        # at least the covering bound of a 400 mm² square by 10.7 mm² circles
+        assert result["k"] >= math.ceil(400 / 10.7)
+        assert result["final_cv_percent"] == 0.0
