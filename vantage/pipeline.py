@@ -272,8 +272,10 @@ def _final_cv_pe(
 
 
 def _vec(v: np.ndarray) -> tuple[float, float, float]:
-    """A 3-vector as plain floats rounded to 1e-12 (sub-picometre), for a stable file."""
-    return (round(float(v[0]), 12), round(float(v[1]), 12), round(float(v[2]), 12))
+    """A 3-vector as plain floats rounded to 1e-12 (sub-picometre), -0.0 made 0.0, for a stable
+    file."""
+    x, y, z = (round(float(c), 12) + 0.0 for c in v)
+    return (x, y, z)
 
 
 def _part_info(mesh: InspectionMesh) -> PartInfo:
