@@ -95,7 +95,7 @@ def bench_table2(
                 "k": seg.k,
                 "search_cv_percent": round(100 * seg.search_cv, 3),
                 "splits": seg.splits,
-                "final_cv_percent": 0.0,
+                "final_cv_percent": round(100 * final.cv, 3),
                 "packing_efficiency": round(seg.pe, 4),
             }
         rows.append(row)
