@@ -179,15 +179,13 @@ def load_camera(spec: str | Path) -> CameraModel:
     path = Path(spec)
     if not path.is_file():
         return CameraModel.preset(text_spec)  # raises with the list of presets
+    import yaml
+
     try:
         raw = path.read_text()
-        if path.suffix.lower() in {".yaml", ".yml"}:
-            import yaml
-
-            data = yaml.safe_load(raw)
-        else:
-            data = json.loads(raw)
-    except (OSError, ValueError) as exc:
+        is_yaml = path.suffix.lower() in {".yaml", ".yml"}
+        data = yaml.safe_load(raw) if is_yaml else json.loads(raw)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
         raise CameraError(f"{path}: cannot read the camera file ({exc})") from exc
     try:
         return CameraModel.model_validate(data)

@@ -25,7 +25,8 @@ def test_bench_prints_table_and_json_and_writes_file(tmp_path, capsys) -> None:
         assert row["viewpoints_vs_paper"] == round(row["viewpoints"] / row["paper_viewpoints"], 3)
         stages = row["seconds"]
         assert math.isclose(
-            row["planning_seconds"], sum(v for k, v in stages.items() if k != "coverage"),
+            row["planning_seconds"],
+            sum(v for k, v in stages.items() if k != "coverage"),
             abs_tol=2e-3,
         )
 

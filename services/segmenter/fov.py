@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 
 from common.camera import CameraModel
-from common.clustering import kmeans_labels
+from common.clustering import kmeans_labels, scaled_features
 from common.seeding import derive_seed
 from common.segments import segment_fit
 from common.types import Labels, Points, Vectors
@@ -151,7 +151,11 @@ def _split_until_fit(
         )
         if imaged.all() or len(members) == 1:
             continue
-        halves = kmeans_labels(points[members], 2, seed=derive_seed(seed, label))
+        # split by position and normal, so a segment wrapping an edge parts along the edge
+        features = scaled_features(points[members], normals[members])
+        halves = kmeans_labels(features, 2, seed=derive_seed(seed, label))
+        if halves.min() == halves.max():  # identical points and normals: nothing to split
+            continue
         labels[members[halves == 1]] = next_label
         pending += [label, next_label]
         next_label += 1
@@ -202,7 +206,7 @@ def segment_patch(
 
     if method == "exp" or k_min >= len(points):
         result = exponential_search(
-            evaluate, lambda s: s.valid, start=min(k_min, len(points)), limit=len(points)
+            evaluate, lambda s: s.valid, start=min(k_min, k_max), limit=k_max
         )
     else:
         n_calls = min(12, max(6, 3 + math.ceil(math.log2(k_max - k_min + 1))))

@@ -93,7 +93,10 @@ def bayesian_search(
     from skopt.learning.gaussian_process.kernels import RBF, ConstantKernel
 
     memo = _Memo(evaluate)
-    high = max(high, low + 2)
+    if high - low < n_initial:  # too few K values for a surrogate to help: try them all
+        for k in range(low, high + 1):
+            memo(k)
+        return _best(memo, cost, is_valid)
     kernel = ConstantKernel(1.0, (1e-3, 1e4)) * RBF(
         length_scale=max(1.0, (high - low) / 4), length_scale_bounds=(1.0, 10.0 * (high - low))
     )
@@ -110,6 +113,13 @@ def bayesian_search(
         n_points=2000,
         random_state=seed,
     )
+    return _best(memo, cost, is_valid)
+
+
+def _best(
+    memo: _Memo[T], cost: Callable[[T], float], is_valid: Callable[[T], bool]
+) -> SearchResult[T]:
+    """The least valid K evaluated, or the K of least cost when none is valid."""
     valid = sorted(k for k, v in memo.values.items() if is_valid(v))
     best = valid[0] if valid else min(memo.values, key=lambda k: cost(memo.values[k]))
     return SearchResult(best, memo.values[best], memo.tried)
