@@ -117,11 +117,20 @@ def _console() -> Any:
     return console if console.is_terminal else Console(width=200)
 
 
-def _print_parts(rows: list[dict[str, Any]]) -> None:
+def _print_table(title: str, columns: tuple[str, ...], cells: list[list[str]]) -> None:
+    """Print one right-aligned rich table."""
     from rich.table import Table
 
-    table = Table(title="vantage bench: paper method, strict CV = 0 (seconds per stage)")
-    for col in (
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="right")
+    for row in cells:
+        table.add_row(*row)
+    _console().print(table)
+
+
+def _print_parts(rows: list[dict[str, Any]]) -> None:
+    columns = (
         "part",
         "points",
         "patches",
@@ -133,10 +142,9 @@ def _print_parts(rows: list[dict[str, Any]]) -> None:
         "coverage",
         *STAGES,
         "plan s",
-    ):
-        table.add_column(col, justify="right")
-    for r in rows:
-        table.add_row(
+    )
+    cells = [
+        [
             r["part"],
             str(r["points"]),
             str(r["planar_patches"]),
@@ -148,15 +156,14 @@ def _print_parts(rows: list[dict[str, Any]]) -> None:
             f"{r['coverage']:.2%}",
             *(f"{r['seconds'][s]:.3f}" for s in STAGES),
             f"{r['planning_seconds']:.3f}",
-        )
-    _console().print(table)
+        ]
+        for r in rows
+    ]
+    _print_table("vantage bench: paper method, strict CV = 0 (seconds per stage)", columns, cells)
 
 
 def _print_table2(rows: list[dict[str, Any]]) -> None:
-    from rich.table import Table
-
-    table = Table(title="Table 2 rebuilt: BO vs exponential search (CV before the split repair)")
-    for col in (
+    columns = (
         "shape",
         "area mm²",
         "FOV mm²",
@@ -167,22 +174,28 @@ def _print_table2(rows: list[dict[str, Any]]) -> None:
         "exp it",
         "exp K",
         "exp CV %",
-    ):
-        table.add_column(col, justify="right")
-    for r in rows:
-        table.add_row(
+    )
+    cells = [
+        [
             r["shape"],
             f"{r['area_mm2']:.0f}",
             f"{r['fov_mm2']:.1f}",
             str(r["points"]),
-            str(r["bo"]["iterations"]),
-            str(r["bo"]["k"]),
-            f"{r['bo']['search_cv_percent']:.2f}",
-            str(r["exp"]["iterations"]),
-            str(r["exp"]["k"]),
-            f"{r['exp']['search_cv_percent']:.2f}",
-        )
-    _console().print(table)
+            *(
+                value
+                for m in ("bo", "exp")
+                for value in (
+                    str(r[m]["iterations"]),
+                    str(r[m]["k"]),
+                    f"{r[m]['search_cv_percent']:.2f}",
+                )
+            ),
+        ]
+        for r in rows
+    ]
+    _print_table(
+        "Table 2 rebuilt: BO vs exponential search (CV before the split repair)", columns, cells
+    )
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,7 +50,6 @@ class PlanRun:
     patch_labels: np.ndarray  # (n,), planar patch per sample point
     view_of_point: np.ndarray  # (n,), viewpoint id per sample point
     coverage: CoverageReport
-    stage_details: dict[str, object] = field(default_factory=dict)
 
     @property
     def planning_seconds(self) -> float:
