@@ -119,13 +119,12 @@ def _plan(args: argparse.Namespace) -> int:
     from common.camera import load_camera
     from common.models import PlanSettings
     from vantage import __version__
-    from vantage.parts import resolve
+    from vantage.parts import load_source, part_source
     from vantage.pipeline import plan_part
     from vantage.progress import stage_progress
-    from vantage.shapes import GENERATED
 
-    spec, generated = resolve(args.part, args.units)
-    mesh = GENERATED[spec.name]() if generated else spec.load(repair=args.repair)
+    source = part_source(args.part, args.units)
+    mesh = load_source(source, repair=args.repair)
     camera = load_camera(args.camera)
     settings = PlanSettings(
         seed=args.seed,
@@ -134,7 +133,7 @@ def _plan(args: argparse.Namespace) -> int:
         max_incidence_deg=args.max_incidence_deg,
         regions=args.regions,
     )
-    with stage_progress(spec.name, enabled=not args.quiet) as progress:
+    with stage_progress(source.name, enabled=not args.quiet) as progress:
         run = plan_part(
             mesh, camera, settings, software=f"vantage {__version__}", progress=progress
         )
@@ -148,7 +147,7 @@ def _plan(args: argparse.Namespace) -> int:
         render_plan(run, mesh, args.plot)
     m = run.plan.metrics
     print(
-        f"{spec.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
+        f"{source.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
         f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
         f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}, "
         f"planned in {run.planning_seconds:.2f} s"

@@ -7,10 +7,20 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import MeshLoadError
+from common.errors import MeshError, MeshLoadError
 from common.mesh import InspectionMesh, load_mesh
 
-__all__ = ["DATA_DIR", "PAPER_VIEWPOINTS", "PartSpec", "bundled_parts", "read_manifest", "resolve"]
+__all__ = [
+    "DATA_DIR",
+    "PAPER_VIEWPOINTS",
+    "PartSource",
+    "PartSpec",
+    "bundled_parts",
+    "load_source",
+    "part_source",
+    "read_manifest",
+    "resolve",
+]
 
 DATA_DIR = Path(__file__).parent / "data" / "parts"
 
@@ -90,3 +100,48 @@ def resolve(part: str, units: str | None) -> tuple[PartSpec, bool]:
         f"no such file or bundled part {part!r}",
         f"give a mesh file path with --units, or one of: {known}",
     )
+
+
+@dataclass(frozen=True)
+class PartSource:
+    """A part as bytes: what a client submits and what every planner loads, the same way."""
+
+    name: str
+    file_name: str  # base name with extension; the extension gives the format
+    data: bytes
+    units: str
+
+    @property
+    def mesh_format(self) -> str:
+        """``stl``, ``obj`` or ``ply``, from the file name."""
+        return Path(self.file_name).suffix.lower().lstrip(".")
+
+
+def part_source(part: str, units: str | None) -> PartSource:
+    """Read a part given on the command line into bytes; generated parts are exported as PLY."""
+    spec, generated = resolve(part, units)
+    if generated:
+        from vantage.shapes import GENERATED
+
+        data = GENERATED[spec.name]().to_trimesh().export(file_type="ply")
+        return PartSource(spec.name, f"{spec.name}.ply", data, "m")
+    try:
+        data = spec.path.read_bytes()
+    except OSError as exc:
+        raise MeshLoadError(spec.path, "unreadable", f"cannot read the file ({exc.strerror})",
+                            "check the path and its permissions") from exc
+    return PartSource(spec.name, spec.path.name, data, spec.units)
+
+
+def load_source(source: PartSource, *, repair: bool = False) -> InspectionMesh:
+    """Load and validate a part from its bytes (via a private temporary file of the same name)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="vantage-") as folder:
+        path = Path(folder) / Path(source.file_name).name
+        path.write_bytes(source.data)
+        try:
+            return load_mesh(path, source.units, name=source.name, repair=repair)
+        except MeshError as exc:  # name the user's file, not the temporary copy
+            detail = exc.detail.replace(str(path), source.file_name)
+            raise type(exc)(source.file_name, exc.problem, detail, exc.fix) from None

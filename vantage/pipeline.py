@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +29,16 @@ from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_vi
 from services.viewpoint.placement import up_vectors
 from services.viewpoint.regions import assign_regions, traversal_order
 
-__all__ = ["STAGES", "PlanRun", "plan_part"]
+__all__ = [
+    "STAGES",
+    "Finished",
+    "PlanRun",
+    "finish_stage",
+    "fov_stage",
+    "plan_part",
+    "planar_stage",
+    "sample_stage",
+]
 
 #: Stage names, in order, as reported in timings and progress.
 STAGES = ("sample", "planar", "fov", "viewpoints", "regions", "coverage")
@@ -76,43 +85,116 @@ def plan_part(
     timings: dict[str, float] = {}
 
     @contextmanager
-    def stage(name: str, *, steps: int = 1) -> Iterator[None]:
+    def stage(name: str, steps: int = 1) -> Iterator[None]:
         progress(name, 0, steps)
         start = time.perf_counter()
         yield
         timings[name] = time.perf_counter() - start
         progress(name, steps, steps)
 
-    seed = settings.seed
-    max_inc = math.radians(settings.max_incidence_deg)
-    density = planning_density(camera, settings.points_per_fov)
-
     with stage("sample"):
-        sample = poisson_disk_sample(mesh, density, seed=derive_seed(seed, _SAMPLE))
-        caster = RayCaster.for_mesh(mesh)
-    points, normals = sample.points, sample.normals
-
+        sample = sample_stage(mesh, camera, settings)
     with stage("planar"):
-        planar = segment_planar(
-            points,
-            normals,
-            camera,
-            max_incidence_rad=max_inc,
-            neighbour_m=4 * sample_spacing(density),
-            seed=derive_seed(seed, _PLANAR),
-        )
+        planar = planar_stage(sample, camera, settings)
+    with stage("fov", planar.k):
+        patches = []
+        for patch in range(planar.k):
+            patches.append(fov_stage(sample, planar, patch, camera, settings))
+            progress("fov", patch + 1, planar.k)
+    finished = finish_stage(
+        mesh, sample, planar, patches, camera, settings, software=software, timer=stage
+    )
+    return PlanRun(
+        finished.plan, timings, sample, planar.labels, finished.view_of_point, finished.coverage
+    )
 
+
+def sample_stage(
+    mesh: InspectionMesh, camera: CameraModel, settings: PlanSettings
+) -> SurfaceSample:
+    """Stage "sample": the Poisson-disk planning sample of the part."""
+    density = planning_density(camera, settings.points_per_fov)
+    return poisson_disk_sample(mesh, density, seed=derive_seed(settings.seed, _SAMPLE))
+
+
+def planar_stage(
+    sample: SurfaceSample, camera: CameraModel, settings: PlanSettings
+) -> PlanarSegmentation:
+    """Stage "planar": planar patches that fit the depth of field."""
+    density = planning_density(camera, settings.points_per_fov)
+    return segment_planar(
+        sample.points,
+        sample.normals,
+        camera,
+        max_incidence_rad=math.radians(settings.max_incidence_deg),
+        neighbour_m=4 * sample_spacing(density),
+        seed=derive_seed(settings.seed, _PLANAR),
+    )
+
+
+def fov_stage(
+    sample: SurfaceSample,
+    planar: PlanarSegmentation,
+    patch: int,
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> PatchSegmentation:
+    """Stage "fov", one shard: the FOV segments of planar patch ``patch``.
+
+    Its seed depends only on the job seed and the patch index, so any worker gives the same
+    answer for the same shard.
+    """
+    density = planning_density(camera, settings.points_per_fov)
     fov_settings = FovSettings(
         density_per_m2=density,
-        max_incidence_rad=max_inc,
+        max_incidence_rad=math.radians(settings.max_incidence_deg),
         fov_margin_m=settings.fov_margin_spacings * sample_spacing(density),
         search=settings.search,
     )
-    with stage("fov", steps=planar.k):
-        patches = _segment_patches(points, normals, planar, camera, fov_settings, seed, progress)
-    segments = _segments_of(planar, patches)
+    members = np.flatnonzero(planar.labels == patch)
+    return segment_patch(
+        sample.points[members],
+        sample.normals[members],
+        camera,
+        fov_settings,
+        seed=derive_seed(settings.seed, _FOV, patch),
+    )
 
-    with stage("viewpoints"):
+
+@dataclass
+class Finished:
+    """What the last stage produces: the plan and the arrays behind its pictures."""
+
+    plan: Plan
+    view_of_point: np.ndarray  # (n,), viewpoint id per sample point
+    coverage: CoverageReport
+
+
+def _untimed(name: str, steps: int = 1) -> AbstractContextManager[None]:
+    """A timer that measures nothing."""
+    return nullcontext()
+
+
+def finish_stage(
+    mesh: InspectionMesh,
+    sample: SurfaceSample,
+    planar: PlanarSegmentation,
+    patches: list[PatchSegmentation],
+    camera: CameraModel,
+    settings: PlanSettings,
+    *,
+    software: str,
+    timer: Callable[..., AbstractContextManager[None]] = _untimed,
+) -> Finished:
+    """Stages "viewpoints", "regions" and "coverage", joined: from segments to the plan."""
+    seed = settings.seed
+    max_inc = math.radians(settings.max_incidence_deg)
+    density = planning_density(camera, settings.points_per_fov)
+    points, normals = sample.points, sample.normals
+    segments = _segments_of(planar, patches)
+    caster = RayCaster.for_mesh(mesh)
+
+    with timer("viewpoints"):
         placed = place_views(
             points,
             normals,
@@ -127,14 +209,14 @@ def plan_part(
     positions = np.array([p.position for p in placed])
     directions = np.array([p.direction for p in placed])
 
-    with stage("regions"):
+    with timer("regions"):
         regions = assign_regions(
             positions, directions, k=settings.regions, seed=derive_seed(seed, _REGIONS)
         )
         order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
         ups = up_vectors(directions)
 
-    with stage("coverage"):
+    with timer("coverage"):
         coverage = verify_coverage(
             mesh,
             positions,
@@ -202,33 +284,7 @@ def plan_part(
         viewpoints=viewpoints,
         metrics=metrics,
     )
-    return PlanRun(plan, timings, sample, planar.labels, view_of_point, coverage)
-
-
-def _segment_patches(
-    points: np.ndarray,
-    normals: np.ndarray,
-    planar: PlanarSegmentation,
-    camera: CameraModel,
-    settings: FovSettings,
-    seed: int,
-    progress: Progress,
-) -> list[PatchSegmentation]:
-    """Stage 2 over every planar patch; each patch is an independent shard with its own seed."""
-    out = []
-    for patch in range(planar.k):
-        members = np.flatnonzero(planar.labels == patch)
-        out.append(
-            segment_patch(
-                points[members],
-                normals[members],
-                camera,
-                settings,
-                seed=derive_seed(seed, _FOV, patch),
-            )
-        )
-        progress("fov", patch + 1, planar.k)
-    return out
+    return Finished(plan, view_of_point, coverage)
 
 
 def _segments_of(planar: PlanarSegmentation, patches: list[PatchSegmentation]) -> list[np.ndarray]:

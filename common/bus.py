@@ -1,0 +1,167 @@
+"""The Zenoh bus: session configuration, key expressions and request/reply helpers.
+
+Only this module and the service adapters import ``zenoh``. Keys live under
+``vantage/<namespace>/``; one namespace never sees another's jobs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from common.errors import VantageError
+from common.wire import ErrorReply, Message, WireError
+
+__all__ = ["DEFAULT_ENDPOINT", "Bus", "BusConfig", "Keys", "NoReplyError", "open_bus", "reply"]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+M = TypeVar("M", bound=Message)
+
+
+class NoReplyError(VantageError):
+    """Raised when a request gets no reply in time (the service is down or unreachable)."""
+
+    retryable = True
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the bus."""
+
+    namespace: str = "default"
+    mode: Literal["client", "peer", "router"] = "client"
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ()
+    #: A zenoh JSON5 config file; when given, endpoints above are applied on top of it.
+    config_file: Path | None = None
+
+    def zenoh_config(self) -> Any:
+        """The zenoh.Config: explicit endpoints, multicast scouting off, gossip on."""
+        import zenoh
+
+        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "true")
+        if self.connect and self.mode != "router":
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        return conf
+
+
+class Keys:
+    """Key expressions of one namespace."""
+
+    def __init__(self, namespace: str) -> None:
+        if not namespace or any(c in namespace for c in "/*$#? "):
+            raise VantageError(f"namespace {namespace!r} must be a plain word (no / * $ # ? space)")
+        self.namespace = namespace
+        root = f"vantage/{namespace}"
+        self.root = root
+        self.submit = f"{root}/submit"
+        self.lease = f"{root}/lease"
+        self.complete = f"{root}/complete"
+        self.fail = f"{root}/fail"
+        self.status = f"{root}/status"
+        self.cancel = f"{root}/cancel"
+        self.result = f"{root}/result"
+        self.dead_letters = f"{root}/dead-letters"
+        self.redrive = f"{root}/redrive"
+        self.blob_put = f"{root}/blob-put"
+
+    def heartbeat(self, worker: str) -> str:
+        return f"{self.root}/heartbeat/{worker}"
+
+    def blob(self, sha: str) -> str:
+        return f"{self.root}/blob/{sha}"
+
+    def events(self, job: str = "*") -> str:
+        return f"{self.root}/events/{job}"
+
+    def alive(self, stage: str, worker: str) -> str:
+        return f"{self.root}/alive/{stage}/{worker}"
+
+
+class Bus:
+    """An open zenoh session with typed request/reply helpers; close it, or use ``with``."""
+
+    def __init__(self, config: BusConfig) -> None:
+        import zenoh
+
+        self.config = config
+        self.keys = Keys(config.namespace)
+        self._session = zenoh.open(config.zenoh_config())
+        self._declared: list[Any] = []
+        self._closed = False
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything this bus declared and close the session (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        for entity in reversed(self._declared):
+            with contextlib.suppress(Exception):  # closing goes on whatever one entity says
+                entity.undeclare()
+        self._session.close()
+
+    def request_raw(self, key: str, payload: bytes, *, timeout_s: float) -> bytes:
+        """Send a query and return the first reply's bytes; `NoReplyError` if none came."""
+        for reply in self._session.get(key, payload=payload, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise WireError(ErrorReply(error="internal", message=reply.err.payload.to_string()))
+        raise NoReplyError(f"no reply on {key} within {timeout_s:.1f} s: is the service running?")
+
+    def request(self, key: str, message: Message, reply_model: type[M], *,
+                timeout_s: float = 10.0) -> M:
+        """Send ``message`` and validate the reply as ``reply_model`` (or raise its error)."""
+        data = self.request_raw(key, message.to_bytes(), timeout_s=timeout_s)
+        try:
+            body = json.loads(data)
+        except ValueError:
+            body = None
+        if isinstance(body, dict) and "error" in body and "message" in body:
+            raise WireError(ErrorReply.model_validate(body))
+        return reply_model.model_validate_json(data)
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish bytes on ``key``."""
+        self._session.put(key, payload)
+
+    def serve(self, key: str, handler: Callable[[Any], None]) -> None:
+        """Declare a queryable; ``handler`` gets each query and may keep it to reply later."""
+        self._declared.append(self._session.declare_queryable(key, handler))
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        """Call ``callback(key, payload)`` for every sample published on ``key``."""
+        self._declared.append(self._session.declare_subscriber(
+            key, lambda sample: callback(str(sample.key_expr), sample.payload.to_bytes())
+        ))
+
+    def liveliness_token(self, key: str) -> None:
+        """Declare a liveliness token, dropped when this process dies."""
+        self._declared.append(self._session.liveliness().declare_token(key))
+
+
+def open_bus(config: BusConfig) -> Bus:
+    """Open a session on the bus; use as ``with open_bus(cfg) as bus:``."""
+    return Bus(config)
+
+
+def reply(query: Any, payload: bytes | Message) -> None:
+    """Answer a zenoh query once and release it."""
+    data = payload.to_bytes() if isinstance(payload, Message) else payload
+    query.reply(query.key_expr, data)
+    query.drop()
