@@ -124,10 +124,15 @@ class Bus:
             raise WireError(ErrorReply(error="internal", message=reply.err.payload.to_string()))
         raise NoReplyError(f"no reply on {key} within {timeout_s:.1f} s: is the service running?")
 
-    def request(self, key: str, message: Message, reply_model: type[M], *,
-                timeout_s: float = 10.0) -> M:
-        """Send ``message`` and validate the reply as ``reply_model`` (or raise its error)."""
-        data = self.request_raw(key, message.to_bytes(), timeout_s=timeout_s)
+    def request(
+        self, key: str, message: Message | bytes, reply_model: type[M], *, timeout_s: float = 10.0
+    ) -> M:
+        """Send ``message`` (or raw bytes) and validate the reply as ``reply_model``.
+
+        Raises `WireError` with the service's `ErrorReply` when it refused the request.
+        """
+        payload = message if isinstance(message, bytes) else message.to_bytes()
+        data = self.request_raw(key, payload, timeout_s=timeout_s)
         try:
             body = json.loads(data)
         except ValueError:
@@ -146,9 +151,11 @@ class Bus:
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         """Call ``callback(key, payload)`` for every sample published on ``key``."""
-        self._declared.append(self._session.declare_subscriber(
-            key, lambda sample: callback(str(sample.key_expr), sample.payload.to_bytes())
-        ))
+        self._declared.append(
+            self._session.declare_subscriber(
+                key, lambda sample: callback(str(sample.key_expr), sample.payload.to_bytes())
+            )
+        )
 
     def liveliness_token(self, key: str) -> None:
         """Declare a liveliness token, dropped when this process dies."""

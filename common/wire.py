@@ -18,6 +18,7 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "WIRE_VERSION",
     "Ack",
+    "BlobPutReply",
     "CancelRequest",
     "CompleteRequest",
     "DeadLetter",
@@ -44,7 +45,6 @@ WIRE_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 
 Stage = Literal["sample", "planar", "fov", "finish"]
-MeshFormat = Literal["stl", "obj", "ply"]
 
 
 class Message(BaseModel):
@@ -65,7 +65,8 @@ class SubmitRequest(Message):
     #: Same key, same job: a retried submit never creates a second job.
     idempotency_key: Annotated[str, Field(min_length=1, max_length=200)] | None = None
     part_name: Annotated[str, Field(min_length=1, max_length=200)]
-    mesh_format: MeshFormat
+    #: The mesh file's base name; its extension gives the format (.stl, .obj, .ply).
+    file_name: Annotated[str, Field(pattern=r"^[^/\\]+\.(stl|obj|ply|STL|OBJ|PLY)$")]
     mesh_base64: Annotated[str, Field(min_length=1)]
     units: Literal["mm", "cm", "m", "in"]
     camera: CameraModel
@@ -170,12 +171,27 @@ class Ack(Message):
     ok: Literal[True] = True
 
 
+class BlobPutReply(Message):
+    sha256: str
+
+
 class Event(Message):
     """A state change, published on ``events/<job>``."""
 
     job_id: str
-    kind: Literal["submitted", "leased", "completed", "failed", "requeued", "dead", "job_done",
-                  "job_failed", "job_cancelled", "redriven"]
+    kind: Literal[
+        "submitted",
+        "leased",
+        "completed",
+        "failed",
+        "requeued",
+        "dead",
+        "job_done",
+        "job_failed",
+        "job_cancelled",
+        "redriven",
+        "refused",
+    ]
     stage: Stage | None = None
     shard: int | None = None
     worker_id: str | None = None
@@ -189,8 +205,15 @@ class Event(Message):
 class ErrorReply(Message):
     """A refused request: which kind of problem, and a message a user can act on."""
 
-    error: Literal["malformed", "too_large", "unknown_version", "not_found", "refused",
-                   "lease_lost", "internal"]
+    error: Literal[
+        "malformed",
+        "too_large",
+        "unknown_version",
+        "not_found",
+        "refused",
+        "lease_lost",
+        "internal",
+    ]
     message: str
 
 
@@ -205,24 +228,29 @@ class WireError(Exception):
 def decode(model: type[Message], data: bytes) -> Any:
     """Validate ``data`` as ``model``; raise `WireError` with a specific reason otherwise."""
     if len(data) > MAX_MESSAGE_BYTES:
-        raise WireError(ErrorReply(
-            error="too_large",
-            message=f"{model.__name__}: {len(data)} bytes exceeds the limit of "
-                    f"{MAX_MESSAGE_BYTES}; send a smaller mesh (decimate it)",
-        ))
+        raise WireError(
+            ErrorReply(
+                error="too_large",
+                message=f"{model.__name__}: {len(data)} bytes exceeds the limit of "
+                f"{MAX_MESSAGE_BYTES}; send a smaller mesh (decimate it)",
+            )
+        )
     try:
         return model.model_validate_json(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
         version = [e for e in errors if tuple(e["loc"]) == ("v",)]
         if version:
-            raise WireError(ErrorReply(
-                error="unknown_version",
-                message=f"{model.__name__}: schema version {version[0].get('input')!r} is not "
-                        f"supported; this service speaks v={WIRE_VERSION}",
-            )) from None
+            raise WireError(
+                ErrorReply(
+                    error="unknown_version",
+                    message=f"{model.__name__}: schema version {version[0].get('input')!r} is not "
+                    f"supported; this service speaks v={WIRE_VERSION}",
+                )
+            ) from None
         problems = "; ".join(
             f"{'.'.join(map(str, e['loc'])) or '(body)'}: {e['msg']}" for e in errors[:5]
         )
-        raise WireError(ErrorReply(error="malformed",
-                                   message=f"{model.__name__}: {problems}")) from None
+        raise WireError(
+            ErrorReply(error="malformed", message=f"{model.__name__}: {problems}")
+        ) from None

@@ -1,0 +1,1 @@
+"""The Vantage services: segmenter, viewpoint, dispatcher, robot bridge."""

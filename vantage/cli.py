@@ -90,7 +90,104 @@ def _parser() -> argparse.ArgumentParser:
 
     camera = sub.add_parser("camera", help="show a camera's derived optics")
     camera.add_argument("camera", nargs="?", default="paper")
+
+    _add_cluster_commands(sub)
     return parser
+
+
+def _add_bus_options(parser: argparse.ArgumentParser) -> None:
+    """Where the bus is: the router endpoint, the namespace, an optional zenoh config file."""
+    parser.add_argument(
+        "--connect",
+        default=None,
+        help="router endpoint (default: tcp/127.0.0.1:7447, or the endpoints "
+        "of --zenoh-config when given)",
+    )
+    parser.add_argument(
+        "--namespace",
+        default="default",
+        help="key namespace: vantage/<namespace>/... (default: default)",
+    )
+    parser.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config file")
+
+
+def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    router = sub.add_parser("router", help="run a zenoh router (single-host deployments)")
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="endpoint to listen on (default: tcp/127.0.0.1:7447, or the "
+        "endpoints of --zenoh-config when given)",
+    )
+    router.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 router config file")
+
+    disp = sub.add_parser("dispatcher", help="run the job queue")
+    _add_bus_options(disp)
+    disp.add_argument("--data-dir", type=Path, default=Path(".vantage/queue"))
+    disp.add_argument("--lease-ttl-s", type=float, default=5.0)
+    disp.add_argument("--max-attempts", type=int, default=3)
+
+    worker = sub.add_parser("worker", help="run a stage worker")
+    worker.add_argument("kind", choices=["segmenter", "viewpoint"])
+    _add_bus_options(worker)
+    worker.add_argument("--worker-id", help="default: <kind>-<host>-<pid>")
+    worker.add_argument(
+        "--task-delay-ms", type=int, default=0, help="drills only: add this delay to every task"
+    )
+
+    up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
+    _add_group_options(up)
+
+    run = sub.add_parser(
+        "run",
+        help="up + submit + wait + shut down: plan a part on a local "
+        "cluster (same options and plan file as `plan`)",
+    )
+    run.add_argument("part")
+    run.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    _add_plan_options(run)
+    _add_group_options(run)
+    run.add_argument("--out", type=Path, default=Path("plan.json"))
+    run.add_argument("--plot", type=Path)
+    run.add_argument("--quiet", action="store_true")
+
+    submit = sub.add_parser("submit", help="submit a part to a running cluster")
+    submit.add_argument("part")
+    submit.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    _add_plan_options(submit)
+    _add_bus_options(submit)
+    submit.add_argument("--idempotency-key")
+    submit.add_argument("--wait", action="store_true", help="follow progress, write the plan")
+    submit.add_argument("--out", type=Path, default=Path("plan.json"))
+    submit.add_argument("--quiet", action="store_true")
+
+    for name, text in (
+        ("status", "show a job's state"),
+        ("result", "write a job's plan"),
+        ("cancel", "cancel a job"),
+    ):
+        cmd = sub.add_parser(name, help=text)
+        cmd.add_argument("job_id")
+        _add_bus_options(cmd)
+        if name == "result":
+            cmd.add_argument("--out", type=Path, default=Path("plan.json"))
+
+    dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
+    _add_bus_options(dead)
+    dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
+
+
+def _add_group_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--segmenters", type=int, default=2)
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=None,
+        help="router port on 127.0.0.1 (default: 7447 for up, a free one for run)",
+    )
+    parser.add_argument("--namespace", default="default")
+    parser.add_argument("--data-dir", type=Path, default=None)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,10 +205,12 @@ def main(argv: list[str] | None = None) -> int:
 
             print(json.dumps(load_camera(args.camera).summary(), indent=2))
             return 0
+        from vantage import commands
+
+        return commands.run(args)
     except VantageError as exc:
         print(f"vantage: error: {exc}", file=sys.stderr)
         return 2
-    return 1
 
 
 def _plan(args: argparse.Namespace) -> int:

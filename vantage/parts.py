@@ -128,8 +128,12 @@ def part_source(part: str, units: str | None) -> PartSource:
     try:
         data = spec.path.read_bytes()
     except OSError as exc:
-        raise MeshLoadError(spec.path, "unreadable", f"cannot read the file ({exc.strerror})",
-                            "check the path and its permissions") from exc
+        raise MeshLoadError(
+            spec.path,
+            "unreadable",
+            f"cannot read the file ({exc.strerror})",
+            "check the path and its permissions",
+        ) from exc
     return PartSource(spec.name, spec.path.name, data, spec.units)
 
 

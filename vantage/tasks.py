@@ -9,63 +9,20 @@ same code on the same values.
 
 from __future__ import annotations
 
-import base64
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from common.arrays import pack_arrays, unpack_arrays
-from common.camera import CameraModel
-from common.models import PlanSettings
+from common.jobs import JobRequest
 from common.sampling import SurfaceSample
-from common.wire import SubmitRequest
 from services.segmenter.fov import PatchSegmentation
 from services.segmenter.planar import PlanarSegmentation
 from vantage import __version__
 from vantage.parts import PartSource, load_source
 from vantage.pipeline import finish_stage, fov_stage, planar_stage, sample_stage
 
-__all__ = ["JobRequest", "TaskOutput", "job_request_blobs", "run_task"]
-
-#: Which worker kind runs each stage.
-WORKER_STAGES: dict[str, tuple[str, ...]] = {
-    "segmenter": ("sample", "planar", "fov"),
-    "viewpoint": ("finish",),
-}
-
-
-@dataclass(frozen=True)
-class JobRequest:
-    """A submitted job without its mesh bytes: what every task of the job needs to know."""
-
-    part_name: str
-    file_name: str
-    units: str
-    camera: CameraModel
-    settings: PlanSettings
-    repair: bool
-
-    def to_bytes(self) -> bytes:
-        return json.dumps({
-            "part_name": self.part_name, "file_name": self.file_name, "units": self.units,
-            "camera": self.camera.model_dump(), "settings": self.settings.model_dump(),
-            "repair": self.repair,
-        }, sort_keys=True).encode()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> JobRequest:
-        raw = json.loads(data)
-        return cls(raw["part_name"], raw["file_name"], raw["units"],
-                   CameraModel.model_validate(raw["camera"]),
-                   PlanSettings.model_validate(raw["settings"]), raw["repair"])
-
-
-def job_request_blobs(submit: SubmitRequest) -> dict[str, bytes]:
-    """Split a submit into the blobs every task refers to: the request and the mesh."""
-    request = JobRequest(submit.part_name, f"{submit.part_name}.{submit.mesh_format}",
-                         submit.units, submit.camera, submit.settings, submit.repair)
-    return {"request": request.to_bytes(), "mesh": base64.b64decode(submit.mesh_base64)}
+__all__ = ["TaskOutput", "run_task"]
 
 
 @dataclass(frozen=True)
@@ -76,15 +33,15 @@ class TaskOutput:
     facts: dict[str, Any]
 
 
-def run_task(stage: str, shard: int, blobs: dict[str, str],
-             fetch: Callable[[str], bytes]) -> TaskOutput:
+def run_task(
+    stage: str, shard: int, blobs: dict[str, str], fetch: Callable[[str], bytes]
+) -> TaskOutput:
     """Compute one task. ``blobs`` maps input names to hashes; ``fetch`` returns a blob's bytes.
 
     Raises the stage's own errors (a bad mesh raises `MeshError`, marked non-retryable).
     """
     request = JobRequest.from_bytes(fetch(blobs["request"]))
-    source = PartSource(request.part_name, request.file_name, fetch(blobs["mesh"]),
-                        request.units)
+    source = PartSource(request.part_name, request.file_name, fetch(blobs["mesh"]), request.units)
     cam, settings = request.camera, request.settings
     if stage == "sample":
         sample = sample_stage(load_source(source, repair=request.repair), cam, settings)
@@ -100,18 +57,21 @@ def run_task(stage: str, shard: int, blobs: dict[str, str],
     if stage == "finish":
         patches = [_unpack_patch(fetch(blobs[f"patch-{i}"])) for i in range(planar.k)]
         mesh = load_source(source, repair=request.repair)
-        finished = finish_stage(mesh, sample, planar, patches, cam, settings,
-                                software=f"vantage {__version__}")
+        finished = finish_stage(
+            mesh, sample, planar, patches, cam, settings, software=f"vantage {__version__}"
+        )
         plan = finished.plan
-        return TaskOutput({"plan": plan.to_json().encode()},
-                          {"viewpoints": plan.metrics.viewpoints,
-                           "coverage": plan.metrics.coverage})
+        return TaskOutput(
+            {"plan": plan.to_json().encode()},
+            {"viewpoints": plan.metrics.viewpoints, "coverage": plan.metrics.coverage},
+        )
     raise ValueError(f"unknown stage {stage!r}")
 
 
 def _pack_sample(sample: SurfaceSample) -> bytes:
-    return pack_arrays({"points": sample.points, "normals": sample.normals,
-                        "face_ids": sample.face_ids})
+    return pack_arrays(
+        {"points": sample.points, "normals": sample.normals, "face_ids": sample.face_ids}
+    )
 
 
 def _unpack_sample(data: bytes) -> SurfaceSample:
@@ -120,28 +80,44 @@ def _unpack_sample(data: bytes) -> SurfaceSample:
 
 
 def _pack_planar(planar: PlanarSegmentation) -> bytes:
-    return pack_arrays({"labels": planar.labels},
-                       {"k": planar.k, "tried": list(planar.tried),
-                        "searched_k": planar.searched_k})
+    return pack_arrays(
+        {"labels": planar.labels},
+        {"k": planar.k, "tried": list(planar.tried), "searched_k": planar.searched_k},
+    )
 
 
 def _unpack_planar(data: bytes) -> PlanarSegmentation:
     arrays, meta = unpack_arrays(data)
-    return PlanarSegmentation(arrays["labels"], int(meta["k"]),  # type: ignore[arg-type]
-                              tuple(meta["tried"]), int(meta["searched_k"]))  # type: ignore[arg-type]
+    return PlanarSegmentation(
+        arrays["labels"],
+        int(meta["k"]),  # type: ignore[arg-type]
+        tuple(meta["tried"]),
+        int(meta["searched_k"]),
+    )  # type: ignore[arg-type]
 
 
 def _pack_patch(patch: PatchSegmentation) -> bytes:
-    return pack_arrays({"labels": patch.labels}, {
-        "k": patch.k, "method": patch.method, "tried": list(patch.tried),
-        "search_cv": patch.search_cv, "splits": patch.splits, "pe": patch.pe,
-    })
+    return pack_arrays(
+        {"labels": patch.labels},
+        {
+            "k": patch.k,
+            "method": patch.method,
+            "tried": list(patch.tried),
+            "search_cv": patch.search_cv,
+            "splits": patch.splits,
+            "pe": patch.pe,
+        },
+    )
 
 
 def _unpack_patch(data: bytes) -> PatchSegmentation:
     arrays, meta = unpack_arrays(data)
     return PatchSegmentation(
-        labels=arrays["labels"], k=int(meta["k"]), method=meta["method"],  # type: ignore[arg-type]
-        tried=tuple(meta["tried"]), search_cv=float(meta["search_cv"]),  # type: ignore[arg-type]
-        splits=int(meta["splits"]), pe=float(meta["pe"]),  # type: ignore[arg-type]
+        labels=arrays["labels"],
+        k=int(meta["k"]),
+        method=meta["method"],  # type: ignore[arg-type]
+        tried=tuple(meta["tried"]),
+        search_cv=float(meta["search_cv"]),  # type: ignore[arg-type]
+        splits=int(meta["splits"]),
+        pe=float(meta["pe"]),  # type: ignore[arg-type]
     )

@@ -1,0 +1,1 @@
+"""Shared models, geometry and adapters of Vantage; depends on no service."""

@@ -1,0 +1,226 @@
+"""The worker loop every stage worker shares: lease, heartbeat, compute, store outputs, complete.
+
+A worker pulls work with a long-polled lease query, so any number of workers share a queue
+without a broker. While it computes, a thread heartbeats its lease. On SIGTERM it stops leasing,
+finishes (and heartbeats) what it holds, then closes its session. Blobs it fetched are cached,
+so a worker reads the mesh and sample of a job once however many shards it runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from common.bus import Bus, BusConfig, NoReplyError, open_bus
+from common.errors import VantageError
+from common.wire import (
+    Ack,
+    BlobPutReply,
+    CompleteRequest,
+    ErrorReply,
+    FailRequest,
+    Heartbeat,
+    LeaseReply,
+    LeaseRequest,
+    TaskLease,
+    WireError,
+)
+
+__all__ = ["TaskResult", "Worker", "WorkerConfig", "default_worker_id", "run_worker"]
+
+log = logging.getLogger("vantage.worker")
+
+
+class TaskResult(Protocol):
+    """What a compute function returns: output blobs by name and small JSON facts."""
+
+    blobs: dict[str, bytes]
+    facts: dict[str, Any]
+
+
+Compute = Callable[[str, int, dict[str, str], Callable[[str], bytes]], TaskResult]
+
+
+def default_worker_id(kind: str) -> str:
+    """``<kind>-<host>-<pid>``: unique on a host, and tells an operator where to look."""
+    return f"{kind}-{socket.gethostname()}-{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    """Settings of one worker process."""
+
+    bus: BusConfig
+    kind: str
+    stages: tuple[str, ...]
+    worker_id: str
+    #: How long one lease query waits for work at the dispatcher (ms).
+    wait_ms: int = 2_000
+    #: Bytes of fetched blobs kept in memory.
+    cache_bytes: int = 512 * 1024 * 1024
+    #: Added to every task, for drills of slow work and failures (ms); 0 in production.
+    task_delay_ms: int = 0
+
+
+class _BlobCache:
+    """Least-recently-used blob bytes, bounded by total size."""
+
+    def __init__(self, limit: int) -> None:
+        self._limit = limit
+        self._items: OrderedDict[str, bytes] = OrderedDict()
+        self._size = 0
+
+    def get(self, sha: str, load: Callable[[str], bytes]) -> bytes:
+        if sha in self._items:
+            self._items.move_to_end(sha)
+            return self._items[sha]
+        data = load(sha)
+        self._items[sha] = data
+        self._size += len(data)
+        while self._size > self._limit and len(self._items) > 1:
+            _, old = self._items.popitem(last=False)
+            self._size -= len(old)
+        return data
+
+
+class Worker:
+    """Runs leased tasks of its stages through ``compute`` until stopped."""
+
+    def __init__(self, bus: Bus, config: WorkerConfig, compute: Compute) -> None:
+        self.bus, self.config, self.compute = bus, config, compute
+        self.keys = bus.keys
+        self._stopping = threading.Event()
+        self._cache = _BlobCache(config.cache_bytes)
+        self._held: set[str] = set()
+        self._held_lock = threading.Lock()
+
+    def stop(self) -> None:
+        """Stop leasing; the task in hand is finished first."""
+        self._stopping.set()
+
+    def run(self) -> None:
+        """Lease and run tasks until `stop` is called."""
+        self.bus.liveliness_token(self.keys.alive(self.config.kind, self.config.worker_id))
+        beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
+        beat.start()
+        request = LeaseRequest(
+            worker_id=self.config.worker_id,
+            stages=self.config.stages,  # type: ignore[arg-type]
+            wait_ms=self.config.wait_ms,
+        )
+        while not self._stopping.is_set():
+            try:
+                task = self.bus.request(
+                    self.keys.lease, request, LeaseReply, timeout_s=self.config.wait_ms / 1000 + 5
+                ).task
+            except (NoReplyError, WireError) as exc:
+                log.warning("lease failed (%s); retrying", exc)
+                self._stopping.wait(0.5)
+                continue
+            if task is not None:
+                self._run_one(task)
+        self._stopping.set()
+        beat.join()
+
+    def _run_one(self, task: TaskLease) -> None:
+        with self._held_lock:
+            self._held.add(task.lease_id)
+        try:
+            try:
+                if self.config.task_delay_ms:
+                    time.sleep(self.config.task_delay_ms / 1000)
+                result = self.compute(task.stage, task.shard, task.blobs, self._fetch)
+                outputs = {name: self._put_blob(data) for name, data in result.blobs.items()}
+                self._answer(
+                    self.keys.complete,
+                    CompleteRequest(
+                        lease_id=task.lease_id,
+                        task_id=task.task_id,
+                        outputs=outputs,
+                        facts=result.facts,
+                    ),
+                )
+            except VantageError as exc:
+                self._answer(
+                    self.keys.fail,
+                    FailRequest(
+                        lease_id=task.lease_id,
+                        task_id=task.task_id,
+                        error_type=type(exc).__name__,
+                        message=str(exc),
+                        retryable=exc.retryable,
+                    ),
+                )
+            except Exception as exc:  # an unexpected error is worth another attempt
+                log.exception("task %s failed", task.task_id)
+                self._answer(
+                    self.keys.fail,
+                    FailRequest(
+                        lease_id=task.lease_id,
+                        task_id=task.task_id,
+                        error_type=type(exc).__name__,
+                        message=str(exc),
+                        retryable=True,
+                    ),
+                )
+        finally:
+            with self._held_lock:
+                self._held.discard(task.lease_id)
+
+    def _answer(self, key: str, message: CompleteRequest | FailRequest) -> None:
+        """Send a complete/fail, retrying while the dispatcher is unreachable."""
+        for attempt in range(20):
+            try:
+                self.bus.request(key, message, Ack, timeout_s=5.0)
+                return
+            except WireError as exc:  # refused: the lease was lost, someone else has it
+                log.warning("%s refused: %s", message.task_id, exc.reply.message)
+                return
+            except NoReplyError:
+                time.sleep(min(0.25 * 2**attempt, 2.0))
+        log.error("gave up answering for %s: dispatcher unreachable", message.task_id)
+
+    def _fetch(self, sha: str) -> bytes:
+        return self._cache.get(sha, self._load_blob)
+
+    def _load_blob(self, sha: str) -> bytes:
+        data = self.bus.request_raw(self.keys.blob(sha), b"", timeout_s=30.0)
+        # no blob starts like an error reply: array blobs start with a magic, JSON ones with
+        # other keys
+        if data.startswith(b'{"v":1,"error"'):
+            raise WireError(ErrorReply.model_validate_json(data))
+        return data
+
+    def _put_blob(self, data: bytes) -> str:
+        return self.bus.request(self.keys.blob_put, data, BlobPutReply, timeout_s=30.0).sha256
+
+    def _heartbeat_loop(self) -> None:
+        while not (self._stopping.is_set() and not self._held):
+            with self._held_lock:
+                held = tuple(self._held)
+            if held:
+                self.bus.put(
+                    self.keys.heartbeat(self.config.worker_id),
+                    Heartbeat(worker_id=self.config.worker_id, lease_ids=held).to_bytes(),
+                )
+            time.sleep(0.25)
+
+
+def run_worker(config: WorkerConfig, compute: Compute) -> int:
+    """Run a worker until SIGTERM or SIGINT, then drain and close."""
+    from common.signals import shutdown_event
+
+    stop = shutdown_event()
+    with open_bus(config.bus) as bus:
+        worker = Worker(bus, config, compute)
+        watcher = threading.Thread(target=lambda: (stop.wait(), worker.stop()), daemon=True)
+        watcher.start()
+        worker.run()
+    return 0

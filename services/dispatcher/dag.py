@@ -1,0 +1,67 @@
+"""The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
+
+sample → planar → fov × (one shard per planar patch) → finish. It mirrors the stage order of
+`vantage.pipeline.plan_part`; the task inputs are blob hashes, the names the stage functions
+of `vantage.tasks.run_task` read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Done", "Step", "after", "first_tasks"]
+
+NewTask = tuple[str, int, dict[str, str]]  # (stage, shard, input blobs)
+
+
+@dataclass(frozen=True)
+class Done:
+    """A finished task's output blobs and facts."""
+
+    outputs: dict[str, str]
+    facts: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Step:
+    """Tasks to create, and the result blob when the job is complete."""
+
+    tasks: list[NewTask] = field(default_factory=list)
+    result_sha: str | None = None
+
+
+def first_tasks(base: dict[str, str]) -> list[NewTask]:
+    """A new job starts by sampling the part."""
+    return [("sample", 0, dict(base))]
+
+
+def after(
+    stage: str,
+    shard: int,
+    inputs: dict[str, str],
+    outputs: dict[str, str],
+    facts: dict[str, Any],
+    done: dict[tuple[str, int], Done],
+) -> Step:
+    """What follows the completion of task (``stage``, ``shard``).
+
+    ``done`` maps every done task of the job (this one included) to its outputs and facts, so
+    the join after the fov shards can tell when the last one is in.
+    """
+    if stage == "sample":
+        return Step([("planar", 0, {**inputs, "sample": outputs["sample"]})])
+    if stage == "planar":
+        base = {**inputs, "planar": outputs["planar"]}
+        return Step([("fov", p, dict(base)) for p in range(int(facts["patches"]))])
+    if stage == "fov":
+        patches = int(done[("planar", 0)].facts["patches"])
+        shards = sorted(s for st, s in done if st == "fov")
+        if len(shards) < patches:
+            return Step()  # the join waits for the last shard
+        joined = dict(inputs)
+        joined.update({f"patch-{s}": done[("fov", s)].outputs["patch"] for s in shards})
+        return Step([("finish", 0, joined)])
+    if stage == "finish":
+        return Step(result_sha=outputs["plan"])
+    raise ValueError(f"unknown stage {stage!r}")

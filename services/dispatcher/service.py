@@ -1,0 +1,348 @@
+"""The dispatcher on the bus: queryables over the `Store`, long-polled leases, events.
+
+A thin adapter: each handler decodes and validates a request, calls one store method, replies
+and publishes the events the store reports. A request it cannot accept gets an `ErrorReply`
+for that client only; the service keeps serving.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from common.bus import Bus, BusConfig, open_bus, reply
+from common.jobs import job_request_blobs
+from common.wire import (
+    MAX_MESSAGE_BYTES,
+    Ack,
+    BlobPutReply,
+    CancelRequest,
+    CompleteRequest,
+    DeadLetter,
+    DeadLettersReply,
+    ErrorReply,
+    Event,
+    FailRequest,
+    Heartbeat,
+    JobStatus,
+    LeaseReply,
+    LeaseRequest,
+    Message,
+    RedriveRequest,
+    ResultReply,
+    StatusRequest,
+    SubmitReply,
+    SubmitRequest,
+    TaskLease,
+    WireError,
+    decode,
+)
+from services.dispatcher.retry import RetryPolicy
+from services.dispatcher.store import Outcome, Store
+
+__all__ = ["Dispatcher", "DispatcherConfig", "main"]
+
+log = logging.getLogger("vantage.dispatcher")
+
+
+@dataclass(frozen=True)
+class DispatcherConfig:
+    """Settings of one dispatcher."""
+
+    bus: BusConfig
+    data_dir: Path
+    #: A lease lapses this long after the last heartbeat (s).
+    lease_ttl_s: float = 5.0
+    #: How often leases are checked for expiry and long polls for their deadline (s).
+    tick_s: float = 0.05
+    policy: RetryPolicy = field(default_factory=RetryPolicy)
+
+    def __post_init__(self) -> None:
+        if self.lease_ttl_s <= 4 * self.tick_s:
+            raise ValueError(
+                f"lease_ttl_s ({self.lease_ttl_s}) must exceed 4 × tick_s "
+                f"({self.tick_s}); raise the TTL"
+            )
+
+
+@dataclass
+class _Waiter:
+    query: Any
+    request: LeaseRequest
+    deadline_ns: int
+
+
+class Dispatcher:
+    """Owns the queue: serves submit, lease, heartbeat, complete, fail, status and the rest."""
+
+    def __init__(self, bus: Bus, store: Store, config: DispatcherConfig) -> None:
+        self.bus, self.store, self.config = bus, store, config
+        self.keys = bus.keys
+        self._ttl_ns = int(config.lease_ttl_s * 1e9)
+        self._waiters: deque[_Waiter] = deque()
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick, name="dispatcher-tick", daemon=True)
+
+    def start(self) -> None:
+        """Declare every queryable and subscriber, and start expiring leases."""
+        k = self.keys
+        routes: dict[str, tuple[type[Message] | None, Callable[[Any], Message | bytes]]] = {
+            k.submit: (SubmitRequest, self._submit),
+            k.complete: (CompleteRequest, self._complete),
+            k.fail: (FailRequest, self._fail),
+            k.status: (StatusRequest, self._status),
+            k.cancel: (CancelRequest, self._cancel),
+            k.result: (StatusRequest, self._result),
+            k.dead_letters: (None, self._dead_letters),
+            k.redrive: (RedriveRequest, self._redrive),
+            k.blob_put: (None, self._blob_put),
+        }
+        for key, (model, handler) in routes.items():
+            self.bus.serve(key, self._handler(model, handler))
+        self.bus.serve(k.lease, self._lease_query)
+        self.bus.serve(k.blob("*"), self._blob_get)
+        self.bus.subscribe(k.heartbeat("*"), self._heartbeat)
+        self._ticker.start()
+        log.info("dispatcher serving %s (data in %s)", k.root, self.store.path)
+
+    def stop(self) -> None:
+        """Stop ticking and answer every held long poll with 'no task'."""
+        self._stop.set()
+        if self._ticker.is_alive():
+            self._ticker.join()
+        with self._lock:
+            while self._waiters:
+                reply(self._waiters.popleft().query, LeaseReply())
+
+    # -- plumbing ----------------------------------------------------------------------------
+
+    def _handler(
+        self, model: type[Message] | None, handle: Callable[[Any], Message | bytes]
+    ) -> Callable[[Any], None]:
+        def serve(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode(model, payload) if model is not None else payload
+                if model is None and len(payload) > MAX_MESSAGE_BYTES:
+                    raise WireError(
+                        ErrorReply(
+                            error="too_large", message=f"{len(payload)} bytes exceeds the limit"
+                        )
+                    )
+                answer = handle(request)
+            except WireError as exc:
+                answer = exc.reply
+            except Exception as exc:  # a bug must not take the queue down: report it
+                log.exception("handler for %s failed", query.key_expr)
+                answer = ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
+            reply(query, answer)
+
+        return serve
+
+    def _publish(self, outcome: Outcome) -> None:
+        now = time.time_ns()
+        for event in outcome.events:
+            body = {k: v for k, v in event.items() if v is not None}
+            self.bus.put(self.keys.events(event["job_id"]), Event(**body, time_ns=now).to_bytes())
+        if outcome.new_tasks:
+            self._serve_waiters()
+
+    def _refused(self, outcome: Outcome, kind: str = "refused") -> ErrorReply:
+        return ErrorReply(error=kind, message=outcome.reason)  # type: ignore[arg-type]
+
+    # -- handlers ----------------------------------------------------------------------------
+
+    def _submit(self, request: SubmitRequest) -> Message:
+        try:
+            blobs = job_request_blobs(request)
+        except ValueError as exc:
+            raise WireError(
+                ErrorReply(error="malformed", message=f"mesh_base64 is not valid base64: {exc}")
+            ) from exc
+        base = {name: self.store.put_blob(data) for name, data in blobs.items()}
+        job_id, duplicate, outcome = self.store.submit(
+            request.idempotency_key, request.part_name, base, time.time_ns()
+        )
+        self._publish(outcome)
+        return SubmitReply(job_id=job_id, duplicate=duplicate)
+
+    def _lease_query(self, query: Any) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            request = decode(LeaseRequest, payload)
+        except WireError as exc:
+            reply(query, exc.reply)
+            return
+        with self._lock:
+            task = self._try_lease(request)
+            if task is not None or request.wait_ms == 0:
+                reply(query, LeaseReply(task=task))
+                return
+            deadline = time.time_ns() + request.wait_ms * 1_000_000
+            self._waiters.append(_Waiter(query, request, deadline))
+
+    def _try_lease(self, request: LeaseRequest) -> TaskLease | None:
+        row = self.store.lease(request.stages, request.worker_id, self._ttl_ns, time.time_ns())
+        if row is None:
+            return None
+        self._publish(
+            Outcome(
+                True,
+                events=(
+                    {
+                        "job_id": row.job_id,
+                        "kind": "leased",
+                        "stage": row.stage,
+                        "shard": row.shard,
+                        "worker_id": request.worker_id,
+                    },
+                ),
+            )
+        )
+        return TaskLease(
+            lease_id=row.lease_id or "",
+            task_id=row.id,
+            job_id=row.job_id,
+            stage=row.stage,
+            shard=row.shard,  # type: ignore[arg-type]
+            attempt=row.attempts,
+            ttl_ms=int(self.config.lease_ttl_s * 1000),
+            blobs=row.inputs,
+        )
+
+    def _serve_waiters(self) -> None:
+        """Answer held long polls, oldest first: with a task when one is ready, or at deadline."""
+        with self._lock:
+            now = time.time_ns()
+            keep: deque[_Waiter] = deque()
+            while self._waiters:
+                waiter = self._waiters.popleft()
+                task = self._try_lease(waiter.request)
+                if task is not None:
+                    reply(waiter.query, LeaseReply(task=task))
+                elif waiter.deadline_ns <= now:
+                    reply(waiter.query, LeaseReply())
+                else:
+                    keep.append(waiter)
+            self._waiters = keep
+
+    def _heartbeat(self, key: str, payload: bytes) -> None:
+        try:
+            beat = decode(Heartbeat, payload)
+        except WireError as exc:
+            log.warning("ignored heartbeat on %s: %s", key, exc)
+            return
+        self.store.heartbeat(beat.lease_ids, self._ttl_ns, time.time_ns())
+
+    def _complete(self, request: CompleteRequest) -> Message:
+        outcome = self.store.complete(
+            request.lease_id, request.task_id, request.outputs, request.facts, time.time_ns()
+        )
+        if not outcome.ok:
+            return self._refused(outcome, "lease_lost")
+        self._publish(outcome)
+        return Ack()
+
+    def _fail(self, request: FailRequest) -> Message:
+        error = f"{request.error_type}: {request.message}"
+        outcome = self.store.fail(
+            request.lease_id, request.task_id, error, request.retryable, time.time_ns()
+        )
+        if not outcome.ok:
+            return self._refused(outcome, "lease_lost")
+        self._publish(outcome)
+        return Ack()
+
+    def _status(self, request: StatusRequest) -> Message:
+        job = self.store.job(request.job_id)
+        if job is None:
+            return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
+        return JobStatus(
+            job_id=job["id"],
+            state=job["state"],
+            part_name=job["part_name"],
+            tasks=self.store.task_counts(job["id"]),
+            error=job["error"],
+        )
+
+    def _result(self, request: StatusRequest) -> Message:
+        job = self.store.job(request.job_id)
+        if job is None:
+            return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
+        if job["state"] != "done":
+            return ErrorReply(
+                error="not_found",
+                message=f"job {job['id']} is {job['state']}, no plan yet"
+                + (f": {job['error']}" if job["error"] else ""),
+            )
+        plan = self.store.get_blob(job["result_sha"]) or b""
+        return ResultReply(job_id=job["id"], plan_json=plan.decode())
+
+    def _cancel(self, request: CancelRequest) -> Message:
+        outcome = self.store.cancel(request.job_id, time.time_ns())
+        if not outcome.ok:
+            return self._refused(outcome)
+        self._publish(outcome)
+        return Ack()
+
+    def _dead_letters(self, _: bytes) -> Message:
+        return DeadLettersReply(
+            dead=tuple(
+                DeadLetter(
+                    task_id=t.id,
+                    job_id=t.job_id,
+                    stage=t.stage,  # type: ignore[arg-type]
+                    shard=t.shard,
+                    attempts=t.attempts,
+                    error=t.error or "",
+                )
+                for t in self.store.dead_letters()
+            )
+        )
+
+    def _redrive(self, request: RedriveRequest) -> Message:
+        outcome = self.store.redrive(request.task_id, time.time_ns())
+        if not outcome.ok:
+            return self._refused(outcome)
+        self._publish(outcome)
+        return Ack()
+
+    def _blob_put(self, data: bytes) -> Message:
+        return BlobPutReply(sha256=self.store.put_blob(data))
+
+    def _blob_get(self, query: Any) -> None:
+        sha = str(query.key_expr).rsplit("/", 1)[-1]
+        data = self.store.get_blob(sha)
+        reply(
+            query,
+            data if data is not None else ErrorReply(error="not_found", message=f"no blob {sha}"),
+        )
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.config.tick_s):
+            try:
+                self._publish(self.store.expire(time.time_ns()))
+                self._serve_waiters()
+            except Exception:  # keep ticking: a transient SQLite error must not stop expiry
+                log.exception("dispatcher tick failed")
+
+
+def main(config: DispatcherConfig) -> int:
+    """Run a dispatcher until SIGTERM or SIGINT."""
+    from common.signals import wait_for_shutdown
+
+    store = Store(config.data_dir, policy=config.policy)
+    with open_bus(config.bus) as bus:
+        dispatcher = Dispatcher(bus, store, config)
+        dispatcher.start()
+        wait_for_shutdown()
+        dispatcher.stop()
+    store.close()
+    return 0

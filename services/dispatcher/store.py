@@ -1,0 +1,484 @@
+"""Durable state of the job queue in SQLite (WAL): jobs, tasks, leases and blobs.
+
+Every method is one transaction, so a dispatcher killed at any point restarts into a state
+where each task is pending, leased (until its lease expires), done, failed or dead — never half
+of two. Time comes in as ``now_ns`` so that tests can drive it. The job DAG (which task follows
+which) lives in `services.dispatcher.dag`; this module only stores and fences.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import random
+import sqlite3
+import threading
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from services.dispatcher import dag
+from services.dispatcher.retry import RetryPolicy
+
+__all__ = ["Outcome", "Store", "TaskRow"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    idem_key TEXT UNIQUE,
+    part_name TEXT NOT NULL,
+    state TEXT NOT NULL,
+    error TEXT,
+    base_blobs TEXT NOT NULL,
+    result_sha TEXT,
+    created_ns INTEGER NOT NULL,
+    updated_ns INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS tasks (
+    id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    job_id TEXT NOT NULL REFERENCES jobs(id),
+    stage TEXT NOT NULL,
+    shard INTEGER NOT NULL,
+    state TEXT NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    not_before_ns INTEGER NOT NULL DEFAULT 0,
+    lease_id TEXT,
+    lease_expires_ns INTEGER,
+    worker TEXT,
+    inputs TEXT NOT NULL,
+    outputs TEXT,
+    facts TEXT,
+    error TEXT,
+    UNIQUE (job_id, stage, shard)
+);
+CREATE INDEX IF NOT EXISTS tasks_ready ON tasks (state, stage, not_before_ns, seq);
+CREATE INDEX IF NOT EXISTS tasks_job ON tasks (job_id);
+CREATE TABLE IF NOT EXISTS blobs (sha TEXT PRIMARY KEY, data BLOB NOT NULL);
+"""
+
+
+@dataclass(frozen=True)
+class TaskRow:
+    """One task as stored."""
+
+    id: str
+    job_id: str
+    stage: str
+    shard: int
+    state: str
+    attempts: int
+    lease_id: str | None
+    lease_expires_ns: int | None
+    worker: str | None
+    inputs: dict[str, str]
+    error: str | None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a state change did: accepted or refused (with why), and the events it caused."""
+
+    ok: bool
+    reason: str = ""
+    events: tuple[dict[str, Any], ...] = ()
+    new_tasks: int = 0
+
+
+class Store:
+    """The queue's tables in one SQLite file under ``data_dir``; thread-safe."""
+
+    def __init__(
+        self, data_dir: str | Path, *, policy: RetryPolicy | None = None, seed: int | None = None
+    ) -> None:
+        Path(data_dir).mkdir(parents=True, exist_ok=True)
+        self.path = Path(data_dir) / "queue.sqlite3"
+        self.policy = policy or RetryPolicy()
+        self._rng = random.Random(seed)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- blobs -------------------------------------------------------------------------------
+
+    def put_blob(self, data: bytes) -> str:
+        """Store bytes under their SHA-256; storing the same bytes twice is a no-op."""
+        sha = hashlib.sha256(data).hexdigest()
+        with self._lock:
+            self._db.execute("INSERT OR IGNORE INTO blobs (sha, data) VALUES (?, ?)", (sha, data))
+        return sha
+
+    def get_blob(self, sha: str) -> bytes | None:
+        with self._lock:
+            row = self._db.execute("SELECT data FROM blobs WHERE sha = ?", (sha,)).fetchone()
+        return bytes(row["data"]) if row else None
+
+    # -- jobs --------------------------------------------------------------------------------
+
+    def submit(
+        self, idem_key: str | None, part_name: str, base_blobs: dict[str, str], now_ns: int
+    ) -> tuple[str, bool, Outcome]:
+        """Create a job and its first task; the same idempotency key returns the same job."""
+        with self._lock, self._tx() as db:
+            if idem_key is not None:
+                row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
+                if row:
+                    return row["id"], True, Outcome(True)
+            job_id = uuid.uuid4().hex[:16]
+            db.execute(
+                "INSERT INTO jobs (id, idem_key, part_name, state, base_blobs, created_ns,"
+                " updated_ns) VALUES (?, ?, ?, 'running', ?, ?, ?)",
+                (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns),
+            )
+            for stage, shard, inputs in dag.first_tasks(base_blobs):
+                self._insert_task(db, job_id, stage, shard, inputs)
+            event = {"job_id": job_id, "kind": "submitted", "detail": part_name}
+            return job_id, False, Outcome(True, events=(event,), new_tasks=1)
+
+    def job(self, job_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return dict(row) if row else None
+
+    def task_counts(self, job_id: str) -> dict[str, dict[str, int]]:
+        """Tasks of a job by stage and state."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT stage, state, COUNT(*) AS n FROM tasks WHERE job_id = ?"
+                " GROUP BY stage, state",
+                (job_id,),
+            ).fetchall()
+        counts: dict[str, dict[str, int]] = {}
+        for r in rows:
+            counts.setdefault(r["stage"], {})[r["state"]] = r["n"]
+        return counts
+
+    def tasks(self, job_id: str) -> list[TaskRow]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT * FROM tasks WHERE job_id = ? ORDER BY seq", (job_id,)
+            ).fetchall()
+        return [_row(r) for r in rows]
+
+    def cancel(self, job_id: str, now_ns: int) -> Outcome:
+        """Cancel a running job: its pending tasks never run, its leased ones are refused."""
+        with self._lock, self._tx() as db:
+            job = db.execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            if job is None:
+                return Outcome(False, f"no job {job_id!r}")
+            if job["state"] != "running":
+                return Outcome(False, f"job {job_id} is already {job['state']}")
+            db.execute(
+                "UPDATE jobs SET state = 'cancelled', updated_ns = ? WHERE id = ?", (now_ns, job_id)
+            )
+            db.execute(
+                "UPDATE tasks SET state = 'cancelled', lease_id = NULL WHERE job_id = ?"
+                " AND state IN ('pending', 'leased')",
+                (job_id,),
+            )
+            return Outcome(True, events=({"job_id": job_id, "kind": "job_cancelled"},))
+
+    # -- leases ------------------------------------------------------------------------------
+
+    def lease(
+        self, stages: tuple[str, ...], worker: str, ttl_ns: int, now_ns: int
+    ) -> TaskRow | None:
+        """Hand the oldest ready task of one of ``stages`` to ``worker``, or None."""
+        if not stages:
+            return None
+        marks = ",".join("?" * len(stages))
+        with self._lock, self._tx() as db:
+            row = db.execute(
+                f"SELECT * FROM tasks WHERE state = 'pending' AND stage IN ({marks})"
+                " AND not_before_ns <= ? ORDER BY seq LIMIT 1",
+                (*stages, now_ns),
+            ).fetchone()
+            if row is None:
+                return None
+            lease_id = uuid.uuid4().hex
+            db.execute(
+                "UPDATE tasks SET state = 'leased', lease_id = ?, lease_expires_ns = ?,"
+                " worker = ?, attempts = attempts + 1 WHERE id = ?",
+                (lease_id, now_ns + ttl_ns, worker, row["id"]),
+            )
+            return _row(db.execute("SELECT * FROM tasks WHERE id = ?", (row["id"],)).fetchone())
+
+    def heartbeat(self, lease_ids: tuple[str, ...], ttl_ns: int, now_ns: int) -> int:
+        """Extend the live leases named; returns how many were extended."""
+        if not lease_ids:
+            return 0
+        marks = ",".join("?" * len(lease_ids))
+        with self._lock, self._tx() as db:
+            cur = db.execute(
+                f"UPDATE tasks SET lease_expires_ns = ? WHERE state = 'leased'"
+                f" AND lease_expires_ns > ? AND lease_id IN ({marks})",
+                (now_ns + ttl_ns, now_ns, *lease_ids),
+            )
+            return cur.rowcount
+
+    def _held(
+        self, db: sqlite3.Connection, lease_id: str, task_id: str, now_ns: int
+    ) -> tuple[sqlite3.Row | None, str]:
+        """The task if ``lease_id`` still holds it, else None and why not."""
+        row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
+        if row is None:
+            return None, f"no task {task_id!r}"
+        if row["state"] == "cancelled":
+            return None, f"task {task_id} was cancelled with its job"
+        if row["state"] != "leased" or row["lease_id"] != lease_id:
+            return (
+                None,
+                f"lease {lease_id[:8]} no longer holds task {task_id} (it expired and "
+                f"the task was handed on, or it is already {row['state']})",
+            )
+        if row["lease_expires_ns"] <= now_ns:
+            return None, f"lease {lease_id[:8]} on task {task_id} expired"
+        return row, ""
+
+    def complete(
+        self,
+        lease_id: str,
+        task_id: str,
+        outputs: dict[str, str],
+        facts: dict[str, Any],
+        now_ns: int,
+    ) -> Outcome:
+        """Record a task's result if its lease still holds, and advance the job's DAG."""
+        with self._lock, self._tx() as db:
+            row, why = self._held(db, lease_id, task_id, now_ns)
+            if row is None:
+                return Outcome(False, why)
+            missing = [
+                sha
+                for sha in outputs.values()
+                if db.execute("SELECT 1 FROM blobs WHERE sha = ?", (sha,)).fetchone() is None
+            ]
+            if missing:
+                return Outcome(False, f"output blobs not stored: {missing}; put them first")
+            db.execute(
+                "UPDATE tasks SET state = 'done', lease_id = NULL, outputs = ?, facts = ?"
+                " WHERE id = ?",
+                (json.dumps(outputs), json.dumps(facts), task_id),
+            )
+            events = [self._task_event(db, row, "completed")]
+            new = self._advance(db, row, outputs, facts, now_ns, events)
+            return Outcome(True, events=tuple(events), new_tasks=new)
+
+    def fail(
+        self, lease_id: str, task_id: str, error: str, retryable: bool, now_ns: int
+    ) -> Outcome:
+        """Record a failed attempt: retry later, dead-letter, or fail the job (non-retryable)."""
+        with self._lock, self._tx() as db:
+            row, why = self._held(db, lease_id, task_id, now_ns)
+            if row is None:
+                return Outcome(False, why)
+            events: list[dict[str, Any]] = []
+            if retryable:
+                self._retry_or_bury(db, row, error, now_ns, events)
+            else:
+                db.execute(
+                    "UPDATE tasks SET state = 'failed', lease_id = NULL, error = ? WHERE id = ?",
+                    (error, task_id),
+                )
+                events.append(self._task_event(db, row, "failed", error))
+                self._fail_job(db, row["job_id"], error, now_ns, events)
+            return Outcome(True, events=tuple(events))
+
+    def expire(self, now_ns: int) -> Outcome:
+        """Take back every lease past its expiry: requeue with backoff, or dead-letter."""
+        with self._lock, self._tx() as db:
+            rows = db.execute(
+                "SELECT * FROM tasks WHERE state = 'leased' AND lease_expires_ns <= ?", (now_ns,)
+            ).fetchall()
+            events: list[dict[str, Any]] = []
+            for row in rows:
+                self._retry_or_bury(
+                    db, row, f"lease expired (worker {row['worker']} silent)", now_ns, events
+                )
+            return Outcome(True, events=tuple(events), new_tasks=len(rows))
+
+    def next_ready_ns(self) -> int | None:
+        """When the next backed-off task becomes ready, if any is waiting."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT MIN(not_before_ns) AS t FROM tasks WHERE state = 'pending'"
+            ).fetchone()
+        return row["t"] if row and row["t"] is not None else None
+
+    # -- dead letters ------------------------------------------------------------------------
+
+    def dead_letters(self) -> list[TaskRow]:
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM tasks WHERE state = 'dead' ORDER BY seq")
+            return [_row(r) for r in rows.fetchall()]
+
+    def redrive(self, task_id: str, now_ns: int) -> Outcome:
+        """Give a dead task a fresh set of attempts and put its job back to running."""
+        with self._lock, self._tx() as db:
+            row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
+            if row is None or row["state"] != "dead":
+                return Outcome(False, f"task {task_id!r} is not in the dead letters")
+            db.execute(
+                "UPDATE tasks SET state = 'pending', attempts = 0, not_before_ns = 0,"
+                " error = NULL WHERE id = ?",
+                (task_id,),
+            )
+            db.execute(
+                "UPDATE jobs SET state = 'running', error = NULL, updated_ns = ? WHERE id = ?",
+                (now_ns, row["job_id"]),
+            )
+            return Outcome(True, events=(self._task_event(db, row, "redriven"),), new_tasks=1)
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _tx(self) -> _Transaction:
+        return _Transaction(self._db)
+
+    def _insert_task(
+        self, db: sqlite3.Connection, job_id: str, stage: str, shard: int, inputs: dict[str, str]
+    ) -> None:
+        seq = db.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM tasks").fetchone()[0]
+        db.execute(
+            "INSERT OR IGNORE INTO tasks (id, seq, job_id, stage, shard, state, inputs)"
+            " VALUES (?, ?, ?, ?, ?, 'pending', ?)",
+            (f"{job_id}:{stage}:{shard}", seq, job_id, stage, shard, json.dumps(inputs)),
+        )
+
+    def _advance(
+        self,
+        db: sqlite3.Connection,
+        row: sqlite3.Row,
+        outputs: dict[str, str],
+        facts: dict[str, Any],
+        now_ns: int,
+        events: list[dict[str, Any]],
+    ) -> int:
+        """Create the tasks that the finished one unlocks, or finish the job."""
+        job_id = row["job_id"]
+        done = {
+            (r["stage"], r["shard"]): dag.Done(json.loads(r["outputs"]), json.loads(r["facts"]))
+            for r in db.execute(
+                "SELECT stage, shard, outputs, facts FROM tasks WHERE job_id = ?"
+                " AND state = 'done'",
+                (job_id,),
+            ).fetchall()
+        }
+        inputs = json.loads(row["inputs"])
+        step = dag.after(row["stage"], row["shard"], inputs, outputs, facts, done)
+        for stage, shard, task_inputs in step.tasks:
+            self._insert_task(db, job_id, stage, shard, task_inputs)
+        if step.result_sha is not None:
+            db.execute(
+                "UPDATE jobs SET state = 'done', result_sha = ?, updated_ns = ?"
+                " WHERE id = ? AND state = 'running'",
+                (step.result_sha, now_ns, job_id),
+            )
+            events.append({"job_id": job_id, "kind": "job_done"})
+        return len(step.tasks)
+
+    def _retry_or_bury(
+        self,
+        db: sqlite3.Connection,
+        row: sqlite3.Row,
+        error: str,
+        now_ns: int,
+        events: list[dict[str, Any]],
+    ) -> None:
+        if row["attempts"] >= self.policy.max_attempts:
+            db.execute(
+                "UPDATE tasks SET state = 'dead', lease_id = NULL, error = ? WHERE id = ?",
+                (error, row["id"]),
+            )
+            events.append(self._task_event(db, row, "dead", error))
+            self._fail_job(
+                db,
+                row["job_id"],
+                f"task {row['id']} failed {row['attempts']} times: {error}",
+                now_ns,
+                events,
+            )
+            return
+        delay_ns = int(self.policy.backoff_s(row["attempts"], self._rng) * 1e9)
+        db.execute(
+            "UPDATE tasks SET state = 'pending', lease_id = NULL, error = ?,"
+            " not_before_ns = ? WHERE id = ?",
+            (error, now_ns + delay_ns, row["id"]),
+        )
+        events.append(self._task_event(db, row, "requeued", error))
+
+    def _fail_job(
+        self,
+        db: sqlite3.Connection,
+        job_id: str,
+        error: str,
+        now_ns: int,
+        events: list[dict[str, Any]],
+    ) -> None:
+        cur = db.execute(
+            "UPDATE jobs SET state = 'failed', error = ?, updated_ns = ?"
+            " WHERE id = ? AND state = 'running'",
+            (error, now_ns, job_id),
+        )
+        if cur.rowcount:
+            db.execute(
+                "UPDATE tasks SET state = 'cancelled' WHERE job_id = ? AND state = 'pending'",
+                (job_id,),
+            )
+            events.append({"job_id": job_id, "kind": "job_failed", "detail": error})
+
+    def _task_event(
+        self, db: sqlite3.Connection, row: sqlite3.Row, kind: str, detail: str | None = None
+    ) -> dict[str, Any]:
+        counts = db.execute(
+            "SELECT COUNT(*) AS total, SUM(state = 'done') AS done FROM tasks"
+            " WHERE job_id = ? AND stage = ?",
+            (row["job_id"], row["stage"]),
+        ).fetchone()
+        return {
+            "job_id": row["job_id"],
+            "kind": kind,
+            "stage": row["stage"],
+            "shard": row["shard"],
+            "worker_id": row["worker"],
+            "detail": detail,
+            "done": counts["done"] or 0,
+            "total": counts["total"],
+        }
+
+
+class _Transaction:
+    """``BEGIN IMMEDIATE`` … ``COMMIT`` (or ``ROLLBACK`` on error) on an autocommit connection."""
+
+    def __init__(self, db: sqlite3.Connection) -> None:
+        self._db = db
+
+    def __enter__(self) -> sqlite3.Connection:
+        self._db.execute("BEGIN IMMEDIATE")
+        return self._db
+
+    def __exit__(self, exc_type: object, *_: object) -> None:
+        self._db.execute("ROLLBACK" if exc_type else "COMMIT")
+
+
+def _row(r: sqlite3.Row) -> TaskRow:
+    return TaskRow(
+        r["id"],
+        r["job_id"],
+        r["stage"],
+        r["shard"],
+        r["state"],
+        r["attempts"],
+        r["lease_id"],
+        r["lease_expires_ns"],
+        r["worker"],
+        json.loads(r["inputs"]),
+        r["error"],
+    )

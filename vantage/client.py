@@ -1,0 +1,132 @@
+"""A small Python client of the cluster: submit a part, follow its progress, fetch the plan.
+
+with open_bus(BusConfig()) as bus:
+    client = Client(bus)
+    job = client.submit(part_source("ring", None), CameraModel.preset("paper")).job_id
+    status = client.wait(job)
+    plan_json = client.result(job)
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import queue
+import time
+from collections.abc import Callable
+
+from common.bus import Bus
+from common.camera import CameraModel
+from common.errors import VantageError
+from common.models import PlanSettings
+from common.wire import (
+    Ack,
+    CancelRequest,
+    DeadLettersReply,
+    Event,
+    JobStatus,
+    RedriveRequest,
+    ResultReply,
+    StatusRequest,
+    SubmitReply,
+    SubmitRequest,
+    WireError,
+    decode,
+)
+from vantage.parts import PartSource
+
+__all__ = ["Client", "JobFailedError"]
+
+
+class JobFailedError(VantageError):
+    """Raised when a job ends failed or cancelled; ``status`` holds why."""
+
+    def __init__(self, status: JobStatus) -> None:
+        self.status = status
+        super().__init__(f"job {status.job_id} {status.state}: {status.error or 'no detail'}")
+
+
+class Client:
+    """Typed requests to a dispatcher over an open `Bus`."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.keys = bus.keys
+
+    def submit(
+        self,
+        source: PartSource,
+        camera: CameraModel,
+        settings: PlanSettings | None = None,
+        *,
+        repair: bool = False,
+        idempotency_key: str | None = None,
+    ) -> SubmitReply:
+        """Submit a part for planning; the same idempotency key returns the same job."""
+        request = SubmitRequest(
+            idempotency_key=idempotency_key,
+            part_name=source.name,
+            file_name=source.file_name,
+            mesh_base64=base64.b64encode(source.data).decode(),
+            units=source.units,
+            camera=camera,
+            settings=settings or PlanSettings(),
+            repair=repair,
+        )
+        return self.bus.request(self.keys.submit, request, SubmitReply, timeout_s=60.0)
+
+    def status(self, job_id: str) -> JobStatus:
+        return self.bus.request(self.keys.status, StatusRequest(job_id=job_id), JobStatus)
+
+    def result(self, job_id: str) -> str:
+        """The plan JSON of a done job (raises `WireError` otherwise)."""
+        return self.bus.request(
+            self.keys.result, StatusRequest(job_id=job_id), ResultReply, timeout_s=30.0
+        ).plan_json
+
+    def cancel(self, job_id: str) -> None:
+        self.bus.request(self.keys.cancel, CancelRequest(job_id=job_id), Ack)
+
+    def dead_letters(self) -> DeadLettersReply:
+        return self.bus.request(self.keys.dead_letters, b"", DeadLettersReply)
+
+    def redrive(self, task_id: str) -> None:
+        self.bus.request(self.keys.redrive, RedriveRequest(task_id=task_id), Ack)
+
+    def wait(
+        self,
+        job_id: str,
+        *,
+        on_event: Callable[[Event], None] | None = None,
+        timeout_s: float = 3600.0,
+    ) -> JobStatus:
+        """Follow a job's events until it ends; return its final status.
+
+        Raises `JobFailedError` if it failed or was cancelled, `TimeoutError` after
+        ``timeout_s``. Status is also polled, so a missed event never hangs the wait.
+        """
+        events: queue.Queue[Event] = queue.Queue()
+
+        def receive(_: str, payload: bytes) -> None:
+            with contextlib.suppress(WireError):  # not an event: nothing to show
+                events.put(decode(Event, payload))
+
+        self.bus.subscribe(self.keys.events(job_id), receive)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            status = self.status(job_id)
+            if status.state != "running":
+                break
+            try:
+                event = events.get(timeout=0.5)
+                while True:
+                    if on_event:
+                        on_event(event)
+                    event = events.get_nowait()
+            except queue.Empty:
+                pass
+        else:
+            raise TimeoutError(f"job {job_id} still running after {timeout_s:.0f} s")
+        if status.state != "done":
+            raise JobFailedError(status)
+        return status

@@ -1,0 +1,192 @@
+"""A local cluster as one supervised group: router, dispatcher and workers on loopback.
+
+`vantage up` runs it until Ctrl-C; `vantage run` starts it, submits one part, waits and shuts
+it down. Children that die unexpectedly are restarted; on shutdown, workers get SIGTERM first
+(they drain), then the dispatcher, then the router, and anything left is killed, so no process
+outlives the group.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["GroupSpec", "LocalCluster", "free_port", "run_router"]
+
+log = logging.getLogger("vantage.cluster")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class GroupSpec:
+    """What `LocalCluster` starts."""
+
+    port: int = 7447
+    namespace: str = "default"
+    data_dir: Path = Path(".vantage/queue")
+    segmenters: int = 2
+    viewpoints: int = 1
+    lease_ttl_s: float = 5.0
+    max_attempts: int = 3
+    #: Extra arguments for every segmenter (e.g. drills: ``--task-delay-ms``).
+    segmenter_args: tuple[str, ...] = ()
+    log_dir: Path | None = None
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+
+@dataclass
+class _Child:
+    name: str
+    argv: list[str]
+    process: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+
+
+@dataclass
+class LocalCluster:
+    """Starts, supervises and stops the processes of a `GroupSpec`."""
+
+    spec: GroupSpec
+    children: dict[str, _Child] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._stopping = threading.Event()
+        self._supervisor = threading.Thread(target=self._supervise, daemon=True)
+        s = self.spec
+        connect = ["--connect", s.endpoint, "--namespace", s.namespace]
+        self._add("router", ["router", "--listen", s.endpoint])
+        self._add(
+            "dispatcher",
+            [
+                "dispatcher",
+                *connect,
+                "--data-dir",
+                str(s.data_dir),
+                "--lease-ttl-s",
+                str(s.lease_ttl_s),
+                "--max-attempts",
+                str(s.max_attempts),
+            ],
+        )
+        for i in range(s.segmenters):
+            self._add(
+                f"segmenter-{i}",
+                [
+                    "worker",
+                    "segmenter",
+                    *connect,
+                    "--worker-id",
+                    f"segmenter-{i}",
+                    *s.segmenter_args,
+                ],
+            )
+        for i in range(s.viewpoints):
+            self._add(
+                f"viewpoint-{i}", ["worker", "viewpoint", *connect, "--worker-id", f"viewpoint-{i}"]
+            )
+
+    def _add(self, name: str, args: list[str]) -> None:
+        self.children[name] = _Child(name, [sys.executable, "-m", "vantage.cli", *args])
+
+    def __enter__(self) -> LocalCluster:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        """Start the router, wait until it listens, then everything else."""
+        self._spawn(self.children["router"])
+        _wait_for_port(self.spec.port, timeout_s=20.0)
+        for child in self.children.values():
+            if child.process is None:
+                self._spawn(child)
+        self._supervisor.start()
+
+    def pid(self, name: str) -> int:
+        """Process id of a child (e.g. ``segmenter-0``)."""
+        process = self.children[name].process
+        assert process is not None
+        return process.pid
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send ``sig`` to a child; the supervisor restarts it when it dies."""
+        os.kill(self.pid(name), sig)
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """SIGTERM workers (they drain), then the dispatcher, then the router; kill leftovers."""
+        self._stopping.set()
+        if self._supervisor.is_alive():
+            self._supervisor.join()
+        order = [n for n in self.children if n.startswith(("segmenter", "viewpoint"))]
+        for group in (order, ["dispatcher"], ["router"]):
+            procs = [self.children[n].process for n in group if self.children[n].process]
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            for p in procs:
+                try:
+                    p.wait(timeout=timeout_s)
+                except subprocess.TimeoutExpired:
+                    log.warning("pid %d ignored SIGTERM; killing it", p.pid)
+                    p.kill()
+                    p.wait()
+
+    def _spawn(self, child: _Child) -> None:
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        out = subprocess.DEVNULL
+        if self.spec.log_dir is not None:
+            self.spec.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.spec.log_dir / f"{child.name}.log", "ab")  # noqa: SIM115
+        child.process = subprocess.Popen(
+            child.argv, env=env, stdout=out, stderr=out, start_new_session=True
+        )
+
+    def _supervise(self) -> None:
+        while not self._stopping.wait(0.2):
+            for child in self.children.values():
+                if child.process is not None and child.process.poll() is not None:
+                    child.restarts += 1
+                    log.warning("%s exited (%s); restarting", child.name, child.process.returncode)
+                    time.sleep(min(0.2 * child.restarts, 2.0))
+                    if not self._stopping.is_set():
+                        self._spawn(child)
+
+
+def _wait_for_port(port: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"the router did not listen on 127.0.0.1:{port} within {timeout_s} s")
+
+
+def run_router(listen: tuple[str, ...], *, config_file: Path | None = None) -> int:
+    """Run a zenoh router (a zenoh-python session in router mode) until SIGTERM or SIGINT."""
+    from common.bus import BusConfig, open_bus
+    from common.signals import wait_for_shutdown
+
+    config = BusConfig(mode="router", connect=(), listen=listen, config_file=config_file)
+    with open_bus(config):
+        wait_for_shutdown()
+    return 0

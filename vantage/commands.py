@@ -1,0 +1,330 @@
+"""The cluster commands of ``vantage``: router, dispatcher, worker, up, run, submit, status,
+result, cancel, dead-letters. Imported only when one of them runs."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from common.bus import DEFAULT_ENDPOINT, BusConfig, open_bus
+from common.errors import VantageError
+from common.models import Plan
+from common.wire import Event, WireError
+
+__all__ = ["run", "write_plan"]
+
+
+class CommandError(VantageError):
+    """Raised when a cluster command cannot do what was asked (the message says why)."""
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch a parsed cluster command."""
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
+    )
+    handler = {
+        "router": _router,
+        "dispatcher": _dispatcher,
+        "worker": _worker,
+        "up": _up,
+        "run": _run,
+        "submit": _submit,
+        "status": _status,
+        "result": _result,
+        "cancel": _cancel,
+        "dead-letters": _dead_letters,
+    }[args.command]
+    try:
+        return handler(args)
+    except WireError as exc:
+        raise CommandError(exc.reply.message) from exc
+
+
+def _bus(args: argparse.Namespace) -> BusConfig:
+    """The bus options: an explicit --connect wins over the config file's endpoints."""
+    config_file = getattr(args, "zenoh_config", None)
+    if args.connect:
+        connect: tuple[str, ...] = (args.connect,)
+    else:
+        connect = () if config_file else (DEFAULT_ENDPOINT,)
+    return BusConfig(namespace=args.namespace, connect=connect, config_file=config_file)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from vantage.cluster import run_router
+
+    listen = tuple(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]))
+    return run_router(listen, config_file=args.zenoh_config)
+
+
+def _dispatcher(args: argparse.Namespace) -> int:
+    from services.dispatcher.retry import RetryPolicy
+    from services.dispatcher.service import DispatcherConfig, main
+
+    return main(
+        DispatcherConfig(
+            bus=_bus(args),
+            data_dir=args.data_dir,
+            lease_ttl_s=args.lease_ttl_s,
+            policy=RetryPolicy(max_attempts=args.max_attempts),
+        )
+    )
+
+
+def _worker(args: argparse.Namespace) -> int:
+    from common.worker import WorkerConfig, default_worker_id
+
+    if args.kind == "segmenter":
+        from services.segmenter.worker import STAGES, main
+    else:
+        from services.viewpoint.worker import STAGES, main
+    return main(
+        WorkerConfig(
+            bus=_bus(args),
+            kind=args.kind,
+            stages=STAGES,
+            worker_id=args.worker_id or default_worker_id(args.kind),
+            task_delay_ms=args.task_delay_ms,
+        )
+    )
+
+
+def _group(args: argparse.Namespace, data_dir: Path, port: int) -> object:
+    from vantage.cluster import GroupSpec, LocalCluster
+
+    return LocalCluster(
+        GroupSpec(
+            port=port, namespace=args.namespace, data_dir=data_dir, segmenters=args.segmenters
+        )
+    )
+
+
+def _up(args: argparse.Namespace) -> int:
+    from common.signals import wait_for_shutdown
+
+    data_dir = args.data_dir or Path(".vantage/queue")
+    with _group(args, data_dir, args.port or 7447):  # type: ignore[attr-defined]
+        print(
+            f"cluster up on tcp/127.0.0.1:{args.port or 7447}, namespace {args.namespace}, "
+            f"{args.segmenters} segmenters; Ctrl-C stops it",
+            file=sys.stderr,
+        )
+        wait_for_shutdown()
+    return 0
+
+
+def _settings(args: argparse.Namespace) -> object:
+    from common.models import PlanSettings
+
+    return PlanSettings(
+        seed=args.seed,
+        search=args.search,
+        points_per_fov=args.points_per_fov,
+        max_incidence_deg=args.max_incidence_deg,
+        regions=args.regions,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from vantage.cluster import free_port
+
+    port = args.port or free_port()
+    with contextlib.ExitStack() as stack:
+        data_dir = args.data_dir or Path(
+            stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-queue-"))
+        )
+        stack.enter_context(_group(args, data_dir, port))  # type: ignore[arg-type]
+        bus_args = argparse.Namespace(
+            namespace=args.namespace, connect=f"tcp/127.0.0.1:{port}", zenoh_config=None
+        )
+        plan_json = _submit_and_wait(args, _bus(bus_args), key=None)
+    write_plan(plan_json, args.out, plot=args.plot, part=args.part, units=args.units)
+    return 0
+
+
+def _submit(args: argparse.Namespace) -> int:
+    if args.wait:
+        plan_json = _submit_and_wait(args, _bus(args), key=args.idempotency_key)
+        write_plan(plan_json, args.out)
+        return 0
+    from common.camera import load_camera
+    from vantage.client import Client
+    from vantage.parts import part_source
+
+    with open_bus(_bus(args)) as bus:
+        reply = Client(bus).submit(
+            part_source(args.part, args.units),
+            load_camera(args.camera),
+            _settings(args),
+            repair=args.repair,  # type: ignore[arg-type]
+            idempotency_key=args.idempotency_key,
+        )
+    print(reply.job_id + (" (existing job for this idempotency key)" if reply.duplicate else ""))
+    return 0
+
+
+def _submit_and_wait(args: argparse.Namespace, bus_config: BusConfig, key: str | None) -> str:
+    from common.camera import load_camera
+    from vantage.client import Client
+    from vantage.parts import part_source
+
+    source = part_source(args.part, args.units)
+    camera = load_camera(args.camera)
+    with open_bus(bus_config) as bus:
+        client = Client(bus)
+        job = client.submit(
+            source,
+            camera,
+            _settings(args),  # type: ignore[arg-type]
+            repair=args.repair,
+            idempotency_key=key,
+        ).job_id
+        print(f"job {job}", file=sys.stderr)
+        with _event_progress(source.name, enabled=not args.quiet) as on_event:
+            client.wait(job, on_event=on_event)
+        return client.result(job)
+
+
+@contextlib.contextmanager
+def _event_progress(label: str, *, enabled: bool) -> Iterator[object]:
+    """A rich progress display driven by job events: one bar per stage, by shard."""
+    if not enabled:
+        yield lambda event: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    with Progress(
+        TextColumn(f"[bold]{label}[/] {{task.description:>8}}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        console=Console(stderr=True),
+    ) as bar:
+        tasks: dict[str, int] = {}
+
+        def on_event(event: Event) -> None:
+            if event.stage is None or event.total is None:
+                return
+            if event.stage not in tasks:
+                tasks[event.stage] = bar.add_task(event.stage, total=event.total)
+            bar.update(tasks[event.stage], completed=event.done or 0, total=event.total)
+
+        yield on_event
+
+
+def write_plan(
+    plan_json: str,
+    out: Path,
+    *,
+    plot: Path | None = None,
+    part: str | None = None,
+    units: str | None = None,
+) -> None:
+    """Write a plan file and print its metrics; with ``plot``, also its picture."""
+    plan = Plan.model_validate_json(plan_json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(plan_json)
+    if plot is not None and part is not None:
+        _plot(plan, part, units, plot)
+    m = plan.metrics
+    print(
+        f"{plan.part.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
+        f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
+        f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}"
+    )
+    print(f"wrote {out}" + (f" and {plot}" if plot else ""))
+
+
+def _plot(plan: Plan, part: str, units: str | None, path: Path) -> None:
+    """Picture a plan made elsewhere: rebuild its sample and coverage from the plan's poses."""
+    import math
+
+    from common.coverage import imaged_pairs, verify_coverage
+    from common.raycast import RayCaster
+    from common.seeding import derive_seed
+    from vantage.parts import load_source, part_source
+    from vantage.pipeline import PlanRun, sample_stage
+    from vantage.plot import render_plan
+
+    mesh = load_source(part_source(part, units))
+    sample = sample_stage(mesh, plan.camera, plan.settings)
+    positions = np.array([v.position for v in plan.viewpoints])
+    directions = np.array([v.direction for v in plan.viewpoints])
+    caster = RayCaster.for_mesh(mesh)
+    max_inc = math.radians(plan.settings.max_incidence_deg)
+    coverage = verify_coverage(
+        mesh,
+        positions,
+        directions,
+        plan.camera,
+        caster,
+        max_incidence_rad=max_inc,
+        density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
+        seed=derive_seed(plan.settings.seed, 5),
+    )
+    views, points = imaged_pairs(
+        positions,
+        directions,
+        sample.points,
+        sample.normals,
+        plan.camera,
+        caster,
+        max_incidence_rad=max_inc,
+    )
+    view_of_point = np.zeros(len(sample), dtype=np.int64)
+    view_of_point[points[::-1]] = views[::-1]  # the first viewpoint that images each point
+    render_plan(
+        PlanRun(plan, {}, sample, np.zeros(len(sample), np.int64), view_of_point, coverage),
+        mesh,
+        path,
+    )
+
+
+def _status(args: argparse.Namespace) -> int:
+    from vantage.client import Client
+
+    with open_bus(_bus(args)) as bus:
+        status = Client(bus).status(args.job_id)
+    print(status.model_dump_json(indent=2))
+    return 0 if status.state != "failed" else 1
+
+
+def _result(args: argparse.Namespace) -> int:
+    from vantage.client import Client
+
+    with open_bus(_bus(args)) as bus:
+        plan_json = Client(bus).result(args.job_id)
+    write_plan(plan_json, args.out)
+    return 0
+
+
+def _cancel(args: argparse.Namespace) -> int:
+    from vantage.client import Client
+
+    with open_bus(_bus(args)) as bus:
+        Client(bus).cancel(args.job_id)
+    print(f"cancelled {args.job_id}")
+    return 0
+
+
+def _dead_letters(args: argparse.Namespace) -> int:
+    from vantage.client import Client
+
+    with open_bus(_bus(args)) as bus:
+        client = Client(bus)
+        if args.redrive:
+            client.redrive(args.redrive)
+            print(f"redriven {args.redrive}")
+            return 0
+        dead = client.dead_letters().dead
+    print(json.dumps([d.model_dump() for d in dead], indent=2))
+    return 0
