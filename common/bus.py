@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,12 +118,25 @@ class Bus:
         self._session.close()
 
     def request_raw(self, key: str, payload: bytes, *, timeout_s: float) -> bytes:
-        """Send a query and return the first reply's bytes; `NoReplyError` if none came."""
-        for reply in self._session.get(key, payload=payload, timeout=timeout_s):
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-            raise WireError(ErrorReply(error="internal", message=reply.err.payload.to_string()))
-        raise NoReplyError(f"no reply on {key} within {timeout_s:.1f} s: is the service running?")
+        """Send a query and return the first reply's bytes.
+
+        While no service answers (none is declared yet, or it is restarting) the query is
+        repeated until ``timeout_s`` has passed; then `NoReplyError`.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            for answer in self._session.get(key, payload=payload, timeout=max(remaining, 0.01)):
+                if answer.ok is not None:
+                    return answer.ok.payload.to_bytes()
+                raise WireError(
+                    ErrorReply(error="internal", message=answer.err.payload.to_string())
+                )
+            if time.monotonic() + 0.1 >= deadline:
+                raise NoReplyError(
+                    f"no reply on {key} within {timeout_s:.1f} s: is the service running?"
+                )
+            time.sleep(0.1)
 
     def request(
         self, key: str, message: Message | bytes, reply_model: type[M], *, timeout_s: float = 10.0

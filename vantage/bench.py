@@ -3,14 +3,26 @@
 Timings are steady-state: a small warm-up plan runs first so that one-off costs (lazy library
 loading, thread pools) are not charged to the first part. Interpreter start-up and imports are
 excluded, as the targets ask.
+
+``vantage bench --cluster`` measures the same planner run as a job on a local cluster (router,
+dispatcher, N segmenters, one viewpoint worker, all on loopback): plan time per segmenter count,
+the stage spans and the spread of the fov shards read from the job's events, the queue's
+overhead per shard, the throughput of small jobs, and whether the plan equals the in-process one.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import itertools
 import json
 import math
+import statistics
 import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,7 +32,7 @@ from common.models import PlanSettings
 from vantage.parts import PAPER_VIEWPOINTS, bundled_parts, read_manifest
 from vantage.pipeline import STAGES, plan_part
 
-__all__ = ["bench_parts", "bench_table2", "run_bench"]
+__all__ = ["CLUSTER_TARGETS", "bench_cluster", "bench_parts", "bench_table2", "run_bench"]
 
 
 def bench_parts(
@@ -198,10 +210,569 @@ def _print_table2(rows: list[dict[str, Any]]) -> None:
     )
 
 
+#: What the cluster is held to. Reported next to the measurements, not enforced.
+CLUSTER_TARGETS: dict[str, float] = {
+    #: plan time with 1 segmenter ÷ with 2, on a 2-core machine
+    "speedup_2_vs_1_segmenters_min": 1.7,
+    #: queue cost per fov shard (ms)
+    "queue_overhead_ms_per_shard_max": 2.0,
+}
+
+_CLUSTER_NOTES = {
+    "plan_seconds": "client wall time from submit to the job's end (status 'done' seen)",
+    "dispatcher_seconds": "time between the job's 'submitted' and 'job_done' events (dispatcher)",
+    "stages": "per stage, from the first lease to the last completion (events); busy_s sums "
+    "completed - leased over the stage's tasks (worker compute + blob fetch/put + complete send)",
+    "gaps_ms": "idle time between stages: last completion of one to the first lease of the next",
+    "queue_overhead_ms_per_shard": "(fov span × segmenters − Σ fov busy) / fov shards: worker "
+    "time in the fov stage not spent on a shard; includes the tail where one segmenter idles "
+    "while another finishes the last shard",
+    "lease_gap_ms_median": "median, over consecutive fov shards of one segmenter, of the time "
+    "from one completion to its next lease: the queue turnaround a shard pays",
+    "probe": "round trips from this process through the router to the dispatcher on an idle "
+    "queue, median of N: a status request, and a lease with wait_ms=0 that finds no work",
+    "tiny_jobs": "small jobs submitted back to back; jobs_per_s = jobs / (last end − first submit)",
+}
+
+_WARM_UP_PART = "cylinder"
+_TERMINAL = ("job_done", "job_failed", "job_cancelled")
+_JOB_STAGES = ("sample", "planar", "fov", "finish")
+
+
+class _EventLog:
+    """Every event published in a namespace, by job; waits for jobs to end."""
+
+    def __init__(self) -> None:
+        self._events: dict[str, list[Any]] = {}
+        self._ended: dict[str, float] = {}  # job -> perf_counter when its end was seen
+        self.ended_by_poll: set[str] = set()
+        self._cond = threading.Condition()
+
+    def receive(self, _key: str, payload: bytes) -> None:
+        from common.wire import Event, WireError, decode
+
+        try:
+            event = decode(Event, payload)
+        except WireError:
+            return
+        now = time.perf_counter()
+        with self._cond:
+            self._events.setdefault(event.job_id, []).append(event)
+            if event.kind in _TERMINAL:
+                self._ended.setdefault(event.job_id, now)
+                self._cond.notify_all()
+
+    def of(self, job: str) -> list[Any]:
+        with self._cond:
+            return list(self._events.get(job, ()))
+
+    def wait_ended(self, jobs: list[str], client: Any, timeout_s: float) -> dict[str, float]:
+        """Block until every job has ended; the perf_counter time each end was seen.
+
+        Ends are seen from the terminal events; status is polled every second as well, so a
+        missed event never hangs the bench (those jobs are noted in ``ended_by_poll``).
+        """
+        deadline = time.perf_counter() + timeout_s
+        last_poll = time.perf_counter()
+        while True:
+            with self._cond:
+                pending = [j for j in jobs if j not in self._ended]
+                if not pending:
+                    return {j: self._ended[j] for j in jobs}
+                self._cond.wait(timeout=0.2)
+            now = time.perf_counter()
+            if now - last_poll >= 1.0:
+                last_poll = now
+                for job in pending:
+                    if client.status(job).state != "running":
+                        with self._cond:
+                            if job not in self._ended:
+                                self._ended[job] = now
+                                self.ended_by_poll.add(job)
+            if now > deadline:
+                raise TimeoutError(f"{len(pending)} jobs still running after {timeout_s:.0f} s")
+
+
+def _ms(ns: float) -> float:
+    return round(ns / 1e6, 3)
+
+
+def _timeline(events: list[Any], segmenters: int) -> dict[str, Any]:
+    """Stage spans, gaps, fov shard placement and queue overhead, from one job's events."""
+    events = sorted(events, key=lambda e: e.time_ns)
+    t0 = next((e.time_ns for e in events if e.kind == "submitted"), events[0].time_ns)
+    end = next((e.time_ns for e in events if e.kind in _TERMINAL), events[-1].time_ns)
+    open_leases: dict[tuple[str, int], Any] = {}
+    tasks: list[dict[str, Any]] = []
+    for e in events:
+        if e.stage is None or e.shard is None:
+            continue
+        key = (e.stage, e.shard)
+        if e.kind == "leased":
+            open_leases[key] = e
+        elif e.kind == "completed" and key in open_leases:
+            lease = open_leases.pop(key)
+            tasks.append(
+                {
+                    "stage": e.stage,
+                    "shard": e.shard,
+                    "worker": e.worker_id or lease.worker_id,
+                    "leased_ns": lease.time_ns,
+                    "completed_ns": e.time_ns,
+                }
+            )
+    stages: dict[str, dict[str, Any]] = {}
+    gaps: dict[str, float] = {}
+    prev, prev_end = "submitted", t0
+    for stage in _JOB_STAGES:
+        rows = [t for t in tasks if t["stage"] == stage]
+        if not rows:
+            continue
+        first = min(t["leased_ns"] for t in rows)
+        last = max(t["completed_ns"] for t in rows)
+        stages[stage] = {
+            "tasks": len(rows),
+            "start_s": round((first - t0) / 1e9, 4),
+            "span_s": round((last - first) / 1e9, 4),
+            "busy_s": round(sum(t["completed_ns"] - t["leased_ns"] for t in rows) / 1e9, 4),
+        }
+        gaps[f"{prev}→{stage}"] = _ms(first - prev_end)
+        prev, prev_end = stage, last
+    gaps[f"{prev}→end"] = _ms(end - prev_end)
+
+    fov = sorted((t for t in tasks if t["stage"] == "fov"), key=lambda t: t["leased_ns"])
+    by_worker: dict[str, list[dict[str, Any]]] = {}
+    for t in fov:
+        by_worker.setdefault(t["worker"] or "?", []).append(t)
+    turnaround = [
+        b["leased_ns"] - a["completed_ns"]
+        for rows in by_worker.values()
+        for a, b in itertools.pairwise(rows)
+    ]
+    overhead = None
+    if fov:
+        span = max(t["completed_ns"] for t in fov) - min(t["leased_ns"] for t in fov)
+        busy = sum(t["completed_ns"] - t["leased_ns"] for t in fov)
+        overhead = _ms((span * segmenters - busy) / len(fov))
+    return {
+        "dispatcher_seconds": round((end - t0) / 1e9, 4),
+        "stages": stages,
+        "gaps_ms": gaps,
+        "fov_shards": len(fov),
+        "fov_shards_by_worker": {w: len(rows) for w, rows in sorted(by_worker.items())},
+        "fov_busy_s_by_worker": {
+            w: round(sum(t["completed_ns"] - t["leased_ns"] for t in rows) / 1e9, 4)
+            for w, rows in sorted(by_worker.items())
+        },
+        "fov_shard_ms": {
+            "median": _ms(statistics.median(t["completed_ns"] - t["leased_ns"] for t in fov))
+            if fov
+            else None,
+            "max": _ms(max(t["completed_ns"] - t["leased_ns"] for t in fov)) if fov else None,
+        },
+        "queue_overhead_ms_per_shard": overhead,
+        "lease_gap_ms_median": _ms(statistics.median(turnaround)) if turnaround else None,
+        "lease_gap_ms_max": _ms(max(turnaround)) if turnaround else None,
+        "tasks_by_worker": {
+            w: sum(1 for t in tasks if t["worker"] == w)
+            for w in sorted({t["worker"] or "?" for t in tasks})
+        },
+        "requeued": sum(1 for e in events if e.kind in ("requeued", "failed", "dead")),
+        "shards": [
+            {
+                "shard": t["shard"],
+                "worker": t["worker"],
+                "start_ms": _ms(t["leased_ns"] - t0),
+                "ms": _ms(t["completed_ns"] - t["leased_ns"]),
+            }
+            for t in fov
+        ],
+    }
+
+
+def _missed(events: list[Any], seen: list[Any]) -> list[str]:
+    """The events of a job that `Client.wait` did not pass to ``on_event``, as kind[:stage]."""
+    got = {(e.kind, e.stage, e.shard, e.time_ns) for e in seen}
+    return [
+        e.kind + (f":{e.stage}" if e.stage else "")
+        for e in sorted(events, key=lambda e: e.time_ns)
+        if (e.kind, e.stage, e.shard, e.time_ns) not in got
+    ]
+
+
+def _check_done(client: Any, jobs: list[str]) -> None:
+    from vantage.client import JobFailedError
+
+    for job in jobs:
+        status = client.status(job)
+        if status.state != "done":
+            raise JobFailedError(status)
+
+
+def _wait_serving(client: Any, timeout_s: float) -> float:
+    """Wait until the dispatcher answers (a status of a job that does not exist)."""
+    from common.bus import NoReplyError
+    from common.wire import WireError
+
+    start = time.perf_counter()
+    while True:
+        try:
+            client.status("bench-no-such-job")
+        except WireError:  # "not_found": the dispatcher is serving
+            return time.perf_counter() - start
+        except NoReplyError:
+            if time.perf_counter() - start > timeout_s:
+                raise
+            time.sleep(0.1)
+        else:
+            return time.perf_counter() - start
+
+
+def _warm_up_cluster(
+    client: Any, log: _EventLog, camera: CameraModel, segmenters: int, *, rounds: int = 4
+) -> dict[str, Any]:
+    """Run small jobs, ``segmenters`` at a time, until every segmenter has run every stage.
+
+    This waits for the cluster to serve and has each worker import and warm up its libraries,
+    so the measured job pays none of it.
+    """
+    from vantage.parts import part_source
+
+    source = part_source(_WARM_UP_PART, None)
+    wanted = {f"segmenter-{i}" for i in range(segmenters)}
+    ran: dict[str, set[str]] = {}
+    start = time.perf_counter()
+    jobs: list[str] = []
+    for r in range(rounds):
+        batch = [
+            client.submit(
+                source,
+                camera,
+                PlanSettings(points_per_fov=40, seed=1000 + r * segmenters + i),
+                idempotency_key=f"bench-warm-up-{r}-{i}",
+            ).job_id
+            for i in range(segmenters)
+        ]
+        log.wait_ended(batch, client, timeout_s=300.0)
+        _check_done(client, batch)
+        jobs += batch
+        for job in batch:
+            for e in log.of(job):
+                if e.kind == "completed" and e.worker_id:
+                    ran.setdefault(e.worker_id, set()).add(e.stage)
+        if all({"sample", "planar", "fov"} <= ran.get(w, set()) for w in wanted):
+            break
+    first = _timeline(log.of(jobs[0]), segmenters)
+    return {
+        "jobs": len(jobs),
+        "seconds": round(time.perf_counter() - start, 3),
+        # the first job on a fresh cluster: where the one-off (import, first call) costs go
+        "first_job_stage_spans_s": {s: v["span_s"] for s, v in first["stages"].items()},
+        "first_job_gaps_ms": first["gaps_ms"],
+        "stages_by_worker": {w: sorted(s) for w, s in sorted(ran.items())},
+        "every_segmenter_warm": all(
+            {"sample", "planar", "fov"} <= ran.get(w, set()) for w in wanted
+        ),
+    }
+
+
+def _probe(bus: Any, client: Any, job: str, iterations: int) -> dict[str, Any]:
+    """Median round trips on an idle queue: a status request, and a lease that finds no work."""
+    from common.wire import LeaseReply, LeaseRequest
+
+    status_ms, lease_ms, took = [], [], 0
+    for _ in range(iterations):
+        t = time.perf_counter()
+        client.status(job)
+        status_ms.append((time.perf_counter() - t) * 1e3)
+    request = LeaseRequest(worker_id="bench-probe", stages=("fov",), wait_ms=0)
+    for _ in range(iterations):
+        t = time.perf_counter()
+        reply = bus.request(bus.keys.lease, request, LeaseReply, timeout_s=5.0)
+        lease_ms.append((time.perf_counter() - t) * 1e3)
+        took += reply.task is not None
+
+    def q(values: list[float], p: float) -> float:
+        return round(float(np.percentile(values, p)), 3)
+
+    return {
+        "iterations": iterations,
+        "status_rtt_ms_median": q(status_ms, 50),
+        "status_rtt_ms_p90": q(status_ms, 90),
+        "lease_rtt_ms_median": q(lease_ms, 50),
+        "lease_rtt_ms_p90": q(lease_ms, 90),
+        "leases_that_found_work": took,
+    }
+
+
+def _tiny_throughput(
+    client: Any, log: _EventLog, camera: CameraModel, count: int, segmenters: int
+) -> dict[str, Any]:
+    """Submit ``count`` small jobs back to back; jobs per second until the last one ends."""
+    from vantage.parts import part_source
+
+    source = part_source(_WARM_UP_PART, None)
+    start = time.perf_counter()
+    jobs = [
+        client.submit(
+            source,
+            camera,
+            PlanSettings(points_per_fov=20, verify_points_per_mm2=2, seed=i),
+            idempotency_key=f"bench-tiny-{segmenters}-{i}",
+        ).job_id
+        for i in range(count)
+    ]
+    submitted = time.perf_counter()
+    ended = log.wait_ended(jobs, client, timeout_s=600.0)
+    last = max(ended.values())
+    states = [client.status(j).state for j in jobs]
+    workers: dict[str, int] = {}
+    for job in jobs:
+        for e in log.of(job):
+            if e.kind == "completed" and e.worker_id:
+                workers[e.worker_id] = workers.get(e.worker_id, 0) + 1
+    return {
+        "jobs": count,
+        "done": states.count("done"),
+        "submit_ms_per_job": round((submitted - start) * 1e3 / count, 3),
+        "seconds": round(last - start, 4),
+        "jobs_per_s": round(count / (last - start), 3),
+        "median_latency_s": round(statistics.median(t - start for t in ended.values()), 4),
+        "tasks_by_worker": dict(sorted(workers.items())),
+    }
+
+
+def _bench_one_cluster(
+    segmenters: int,
+    source: Any,
+    camera: CameraModel,
+    settings: PlanSettings,
+    *,
+    expected_plan: str,
+    tiny_jobs: int,
+    probe_iterations: int,
+    log_dir: Path | None,
+) -> dict[str, Any]:
+    """Start a cluster of ``segmenters`` segmenters, measure it, stop it (also on errors)."""
+    from common.bus import BusConfig, open_bus
+    from vantage.client import Client
+    from vantage.cluster import GroupSpec, LocalCluster, free_port
+
+    with contextlib.ExitStack() as stack:
+        data_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-bench-")))
+        spec = GroupSpec(
+            port=free_port(),
+            namespace="bench",
+            data_dir=data_dir,
+            segmenters=segmenters,
+            log_dir=log_dir / f"segmenters-{segmenters}" if log_dir else None,
+        )
+        cluster = LocalCluster(spec)
+        stack.callback(cluster.stop)  # registered first: a failed start still stops its children
+        t = time.perf_counter()
+        cluster.start()
+        bus = stack.enter_context(
+            open_bus(BusConfig(namespace=spec.namespace, connect=(spec.endpoint,)))
+        )
+        log = _EventLog()
+        bus.subscribe(bus.keys.events("*"), log.receive)
+        client = Client(bus)
+        _wait_serving(client, timeout_s=60.0)
+        serving_s = time.perf_counter() - t
+        warm = _warm_up_cluster(client, log, camera, segmenters)
+
+        seen: list[Any] = []
+        t = time.perf_counter()
+        job = client.submit(
+            source, camera, settings, idempotency_key=f"bench-{source.name}-{segmenters}"
+        ).job_id
+        submit_ms = (time.perf_counter() - t) * 1e3
+        client.wait(job, on_event=seen.append)
+        wall = time.perf_counter() - t
+        plan_json = client.result(job)
+        log.wait_ended([job], client, timeout_s=30.0)
+        time.sleep(0.2)  # let the last events of the job arrive
+        events = log.of(job)
+        timeline = _timeline(events, segmenters)
+        probe = _probe(bus, client, job, probe_iterations)
+        tiny = _tiny_throughput(client, log, camera, tiny_jobs, segmenters) if tiny_jobs else None
+        restarts = {n: c.restarts for n, c in cluster.children.items() if c.restarts}
+    return {
+        "segmenters": segmenters,
+        "start_to_serving_s": round(serving_s, 3),
+        "warm_up": warm,
+        "submit_ms": round(submit_ms, 3),
+        "plan_seconds": round(wall, 4),
+        **timeline,
+        "events": len(events),
+        "events_seen_by_wait": len(seen),
+        "events_missed_by_wait": _missed(events, seen),
+        "probe": probe,
+        "tiny_jobs": tiny,
+        "same_plan_as_in_process": plan_json == expected_plan,
+        "child_restarts": restarts,
+    }
+
+
+def bench_cluster(
+    segmenters: tuple[int, ...] = (1, 2),
+    *,
+    part: str = "hollow_cylinder",
+    settings: PlanSettings | None = None,
+    tiny_jobs: int = 10,
+    camera: CameraModel | None = None,
+    probe_iterations: int = 50,
+    log_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Plan ``part`` on a local cluster per segmenter count; the measurements as JSON.
+
+    The plan is also made in process first: its bytes are what every cluster must return.
+    """
+    import os
+
+    from vantage import __version__
+    from vantage.parts import load_source, part_source
+
+    camera = camera or CameraModel.preset("paper")
+    settings = settings or PlanSettings()
+    source = part_source(part, None)
+    mesh = load_source(source)
+    _warm_up(camera, settings)
+    t = time.perf_counter()
+    reference = plan_part(mesh, camera, settings, software=f"vantage {__version__}")
+    in_process = {
+        "seconds": round(time.perf_counter() - t, 4),
+        "stages": {s: round(v, 4) for s, v in reference.timings.items()},
+        "planar_patches": reference.plan.metrics.planar_patches,
+        "viewpoints": reference.plan.metrics.viewpoints,
+    }
+    expected = reference.plan.to_json()
+    runs = [
+        _bench_one_cluster(
+            n,
+            source,
+            camera,
+            settings,
+            expected_plan=expected,
+            tiny_jobs=tiny_jobs,
+            probe_iterations=probe_iterations,
+            log_dir=log_dir,
+        )
+        for n in segmenters
+    ]
+    by_n = {r["segmenters"]: r for r in runs}
+    speedup = (
+        round(by_n[1]["plan_seconds"] / by_n[2]["plan_seconds"], 3)
+        if 1 in by_n and 2 in by_n
+        else None
+    )
+    overheads = [r["queue_overhead_ms_per_shard"] for r in runs]
+    worst_overhead = max((o for o in overheads if o is not None), default=None)
+    worst_lease = max(r["probe"]["lease_rtt_ms_median"] for r in runs)
+    limit = CLUSTER_TARGETS["queue_overhead_ms_per_shard_max"]
+    return {
+        "part": source.name,
+        "camera": camera.name,
+        "settings": settings.model_dump(),
+        "cpu_count": os.cpu_count(),
+        "in_process": in_process,
+        "runs": runs,
+        "speedup_1_to_2_segmenters": speedup,
+        "same_plan_as_in_process": all(r["same_plan_as_in_process"] for r in runs),
+        "targets": CLUSTER_TARGETS,
+        "meets_targets": {
+            "speedup": None
+            if speedup is None
+            else speedup >= CLUSTER_TARGETS["speedup_2_vs_1_segmenters_min"],
+            "queue_overhead_from_fov_span": None
+            if worst_overhead is None
+            else worst_overhead < limit,
+            "queue_overhead_from_probe": worst_lease < limit,
+        },
+        "notes": _CLUSTER_NOTES,
+    }
+
+
+def _print_cluster(result: dict[str, Any]) -> None:
+    def f(value: float | None, spec: str = ".3f") -> str:
+        return "–" if value is None else format(value, spec)
+
+    columns = (
+        "segmenters",
+        "plan s",
+        *(f"{s} s" for s in _JOB_STAGES),
+        "fov shards",
+        "shards/worker",
+        "ovh ms/shard",
+        "lease gap ms",
+        "status ms",
+        "lease ms",
+        "tiny jobs/s",
+        "same plan",
+    )
+    cells = []
+    for r in result["runs"]:
+        tiny = r["tiny_jobs"]
+        cells.append(
+            [
+                str(r["segmenters"]),
+                f(r["plan_seconds"]),
+                *(f(r["stages"].get(s, {}).get("span_s")) for s in _JOB_STAGES),
+                str(r["fov_shards"]),
+                " ".join(str(n) for n in r["fov_shards_by_worker"].values()),
+                f(r["queue_overhead_ms_per_shard"], ".2f"),
+                f(r["lease_gap_ms_median"], ".2f"),
+                f(r["probe"]["status_rtt_ms_median"], ".2f"),
+                f(r["probe"]["lease_rtt_ms_median"], ".2f"),
+                f(tiny["jobs_per_s"], ".2f") if tiny else "–",
+                "yes" if r["same_plan_as_in_process"] else "NO",
+            ]
+        )
+    ref = result["in_process"]
+    _print_table(
+        f"vantage bench --cluster: {result['part']} ({ref['planar_patches']} patches, "
+        f"{ref['viewpoints']} views; in process {ref['seconds']:.3f} s), "
+        f"{result['cpu_count']} cores",
+        columns,
+        cells,
+    )
+    targets, meets = result["targets"], result["meets_targets"]
+
+    def verdict(ok: bool | None) -> str:
+        return "n/a" if ok is None else ("met" if ok else "NOT met")
+
+    _console().print(
+        f"speedup 1→2 segmenters: {f(result['speedup_1_to_2_segmenters'], '.2f')}× "
+        f"(target ≥ {targets['speedup_2_vs_1_segmenters_min']}× on 2 cores: "
+        f"{verdict(meets['speedup'])}); queue overhead per shard target < "
+        f"{targets['queue_overhead_ms_per_shard_max']} ms: from fov span "
+        f"{verdict(meets['queue_overhead_from_fov_span'])}, from probe "
+        f"{verdict(meets['queue_overhead_from_probe'])}; same plan as in process: "
+        f"{result['same_plan_as_in_process']}",
+        highlight=False,
+    )
+
+
 def run_bench(args: argparse.Namespace) -> int:
     """Run the benchmark the arguments ask for; print the table(s) and the JSON."""
     camera = CameraModel.preset("paper")
     settings = PlanSettings(seed=args.seed)
+    if getattr(args, "cluster", False):
+        counts = tuple(int(n) for n in args.segmenters.split(",") if n.strip())
+        result: dict[str, Any] = {
+            "camera": camera.name,
+            "seed": args.seed,
+            "cluster": bench_cluster(
+                counts,
+                part=args.part,
+                settings=settings,
+                tiny_jobs=args.tiny_jobs,
+                camera=camera,
+                log_dir=args.log_dir,
+            ),
+        }
+        _print_cluster(result["cluster"])
+        return _emit(result, args.json_out)
     specs: list[Any] = (
         read_manifest(args.manifest) if args.manifest else list(bundled_parts().values())
     )
@@ -213,7 +784,7 @@ def run_bench(args: argparse.Namespace) -> int:
 
         specs.append(GENERATED["hollow_cylinder_100k"])
     _warm_up(camera, settings)
-    result: dict[str, Any] = {"camera": camera.name, "seed": args.seed}
+    result = {"camera": camera.name, "seed": args.seed}
     rows = bench_parts(specs, camera, settings)
     result["parts"] = rows
     if rows:
@@ -230,9 +801,14 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.table2:
         result["table2"] = bench_table2(camera, seed=args.seed)
         _print_table2(result["table2"])
+    return _emit(result, args.json_out)
+
+
+def _emit(result: dict[str, Any], json_out: Path | None) -> int:
+    """Print the JSON; with ``json_out``, also write it there."""
     text = json.dumps(result, indent=2)
     print(text)
-    if args.json_out:
-        args.json_out.write_text(text + "\n")
-        print(f"wrote {args.json_out}", file=sys.stderr)
+    if json_out:
+        json_out.write_text(text + "\n")
+        print(f"wrote {json_out}", file=sys.stderr)
     return 0

@@ -87,6 +87,31 @@ def _parser() -> argparse.ArgumentParser:
         help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
     )
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument(
+        "--cluster",
+        action="store_true",
+        help="benchmark a local cluster instead: plan time per segmenter count, queue "
+        "overhead, small-job throughput, plan equal to the in-process one",
+    )
+    bench.add_argument(
+        "--segmenters",
+        default="1,2",
+        help="with --cluster: comma-separated segmenter counts to run (default: 1,2)",
+    )
+    bench.add_argument(
+        "--part",
+        default="hollow_cylinder",
+        help="with --cluster: the part to time (default: hollow_cylinder)",
+    )
+    bench.add_argument(
+        "--tiny-jobs",
+        type=int,
+        default=10,
+        help="with --cluster: small jobs submitted at once for throughput (default: 10)",
+    )
+    bench.add_argument(
+        "--log-dir", type=Path, help="with --cluster: keep each cluster process's log here"
+    )
 
     camera = sub.add_parser("camera", help="show a camera's derived optics")
     camera.add_argument("camera", nargs="?", default="paper")

@@ -120,6 +120,20 @@ class LocalCluster:
             if child.process is None:
                 self._spawn(child)
         self._supervisor.start()
+        self._wait_for_dispatcher(timeout_s=60.0)
+
+    def _wait_for_dispatcher(self, timeout_s: float) -> None:
+        """Return once the dispatcher answers queries (a status query for no job)."""
+        from common.bus import BusConfig, open_bus
+        from common.wire import JobStatus, StatusRequest, WireError
+
+        config = BusConfig(namespace=self.spec.namespace, connect=(self.spec.endpoint,))
+        with open_bus(config) as bus:
+            try:
+                bus.request(bus.keys.status, StatusRequest(job_id="-"), JobStatus,
+                            timeout_s=timeout_s)
+            except WireError:  # "no job '-'": the dispatcher is serving
+                return
 
     def pid(self, name: str) -> int:
         """Process id of a child (e.g. ``segmenter-0``)."""
