@@ -1,4 +1,5 @@
-# Two commands on a new machine:  make demo  (plan a part, write out/)  and  make test.
+# Two commands on a new machine:  make demo  (plan a part on a local cluster, write out/)
+# and  make test.
 # Both create the environment themselves: uv from PyPI when missing, the locked dependencies,
 # and the system library open3d needs.
 
@@ -15,8 +16,10 @@ setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
 	@sh scripts/ensure-system-deps.sh
 	@$(UV) sync --locked --quiet
 
+# The main job on the embedded default: a local cluster (router, dispatcher, 2 segmenters,
+# a viewpoint worker) on loopback plans the paper's hollow test cylinder, then shuts down.
 demo: setup
-	$(UV) run vantage plan hollow_cylinder --out $(OUT)/plan.json --plot $(OUT)/plan.png
+	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png
 
 test: setup
 	$(UV) run pytest -q

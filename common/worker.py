@@ -67,6 +67,8 @@ class WorkerConfig:
     cache_bytes: int = 512 * 1024 * 1024
     #: Added to every task, for drills of slow work and failures (ms); 0 in production.
     task_delay_ms: int = 0
+    #: Longest interval between heartbeats (s); never more than a quarter of a lease's TTL.
+    heartbeat_s: float = 1.0
 
 
 class _BlobCache:
@@ -98,7 +100,7 @@ class Worker:
         self.keys = bus.keys
         self._stopping = threading.Event()
         self._cache = _BlobCache(config.cache_bytes)
-        self._held: set[str] = set()
+        self._held: dict[str, float] = {}  # lease id -> heartbeat interval (s)
         self._held_lock = threading.Lock()
 
     def stop(self) -> None:
@@ -131,7 +133,7 @@ class Worker:
 
     def _run_one(self, task: TaskLease) -> None:
         with self._held_lock:
-            self._held.add(task.lease_id)
+            self._held[task.lease_id] = min(self.config.heartbeat_s, task.ttl_ms / 4000)
         try:
             try:
                 if self.config.task_delay_ms:
@@ -172,7 +174,7 @@ class Worker:
                 )
         finally:
             with self._held_lock:
-                self._held.discard(task.lease_id)
+                self._held.pop(task.lease_id, None)
 
     def _answer(self, key: str, message: CompleteRequest | FailRequest) -> None:
         """Send a complete/fail, retrying while the dispatcher is unreachable."""
@@ -204,13 +206,14 @@ class Worker:
     def _heartbeat_loop(self) -> None:
         while not (self._stopping.is_set() and not self._held):
             with self._held_lock:
-                held = tuple(self._held)
+                held = dict(self._held)
             if held:
                 self.bus.put(
                     self.keys.heartbeat(self.config.worker_id),
-                    Heartbeat(worker_id=self.config.worker_id, lease_ids=held).to_bytes(),
+                    Heartbeat(worker_id=self.config.worker_id, lease_ids=tuple(held)).to_bytes(),
                 )
-            time.sleep(0.25)
+            # beat as often as the tightest lease needs; idle, just watch for new leases
+            time.sleep(min(held.values(), default=0.05))
 
 
 def run_worker(config: WorkerConfig, compute: Compute) -> int:

@@ -400,6 +400,52 @@ def _missed(events: list[Any], seen: list[Any]) -> list[str]:
     ]
 
 
+def _cpu_snapshot(pids: list[int]) -> tuple[float, float, float] | None:
+    """Host busy CPU seconds, the CPU seconds of ``pids``, and of this process (Linux only)."""
+    import os
+
+    try:
+        tick = os.sysconf("SC_CLK_TCK")
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+        host = (sum(fields[:8]) - fields[3] - fields[4]) / tick  # without idle and iowait
+        procs = 0.0
+        for pid in pids:
+            with open(f"/proc/{pid}/stat") as f:
+                rest = f.read().rsplit(")", 1)[1].split()
+            procs += (int(rest[11]) + int(rest[12])) / tick  # utime, stime
+    except (OSError, ValueError, IndexError):
+        return None
+    own = os.times()
+    return host, procs, own.user + own.system
+
+
+def _cpu_use(
+    before: tuple[float, float, float] | None,
+    after: tuple[float, float, float] | None,
+    wall: float,
+) -> dict[str, float] | None:
+    """Cores in use during ``wall`` seconds: the host's, the cluster's, this process's, others'."""
+    if before is None or after is None or wall <= 0:
+        return None
+    host, cluster, own = ((a - b) / wall for a, b in zip(after, before, strict=True))
+    return {
+        "host_busy_cores": round(host, 3),
+        "cluster_cores": round(cluster, 3),
+        "bench_process_cores": round(own, 3),
+        "other_load_cores": round(max(host - cluster - own, 0.0), 3),
+    }
+
+
+def _loadavg() -> float | None:
+    import os
+
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
 def _check_done(client: Any, jobs: list[str]) -> None:
     from vantage.client import JobFailedError
 
@@ -581,7 +627,13 @@ def _bench_one_cluster(
         serving_s = time.perf_counter() - t
         warm = _warm_up_cluster(client, log, camera, segmenters)
 
+        pids = [c.process.pid for c in cluster.children.values() if c.process]
+        idle_before, t = _cpu_snapshot(pids), time.perf_counter()
+        time.sleep(1.0)  # the idle cluster's own CPU use (long polls, heartbeats, gossip)
+        idle = _cpu_use(idle_before, _cpu_snapshot(pids), time.perf_counter() - t)
+        load_before = _loadavg()
         seen: list[Any] = []
+        cpu_before = _cpu_snapshot(pids)
         t = time.perf_counter()
         job = client.submit(
             source, camera, settings, idempotency_key=f"bench-{source.name}-{segmenters}"
@@ -589,6 +641,7 @@ def _bench_one_cluster(
         submit_ms = (time.perf_counter() - t) * 1e3
         client.wait(job, on_event=seen.append)
         wall = time.perf_counter() - t
+        cpu = _cpu_use(cpu_before, _cpu_snapshot(pids), wall)
         plan_json = client.result(job)
         log.wait_ended([job], client, timeout_s=30.0)
         time.sleep(0.2)  # let the last events of the job arrive
@@ -603,6 +656,10 @@ def _bench_one_cluster(
         "warm_up": warm,
         "submit_ms": round(submit_ms, 3),
         "plan_seconds": round(wall, 4),
+        # cores busy during the timed job: a high "other_load_cores" means other work ran
+        "cpu_during_plan": cpu,
+        "loadavg_1m_before": load_before,
+        "cpu_idle_cluster": idle,
         **timeline,
         "events": len(events),
         "events_seen_by_wait": len(seen),
@@ -708,6 +765,7 @@ def _print_cluster(result: dict[str, Any]) -> None:
         "status ms",
         "lease ms",
         "tiny jobs/s",
+        "other load",
         "same plan",
     )
     cells = []
@@ -725,6 +783,7 @@ def _print_cluster(result: dict[str, Any]) -> None:
                 f(r["probe"]["status_rtt_ms_median"], ".2f"),
                 f(r["probe"]["lease_rtt_ms_median"], ".2f"),
                 f(tiny["jobs_per_s"], ".2f") if tiny else "–",
+                f((r["cpu_during_plan"] or {}).get("other_load_cores"), ".2f"),
                 "yes" if r["same_plan_as_in_process"] else "NO",
             ]
         )

@@ -158,6 +158,12 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     _add_bus_options(worker)
     worker.add_argument("--worker-id", help="default: <kind>-<host>-<pid>")
     worker.add_argument(
+        "--heartbeat-s",
+        type=float,
+        default=1.0,
+        help="longest interval between heartbeats (capped at TTL/4)",
+    )
+    worker.add_argument(
         "--task-delay-ms", type=int, default=0, help="drills only: add this delay to every task"
     )
 
@@ -204,14 +210,17 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
 
 
 def _add_group_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--segmenters", type=int, default=2)
+    parser.add_argument(
+        "--config", type=Path, help="launch config (see deploy/local.toml); options given here win"
+    )
+    parser.add_argument("--segmenters", type=int, default=None, help="default: 2")
     parser.add_argument(
         "--port",
         type=int,
         default=None,
         help="router port on 127.0.0.1 (default: 7447 for up, a free one for run)",
     )
-    parser.add_argument("--namespace", default="default")
+    parser.add_argument("--namespace", default=None, help="default: default")
     parser.add_argument("--data-dir", type=Path, default=None)
 
 

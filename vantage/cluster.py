@@ -42,6 +42,8 @@ class GroupSpec:
     viewpoints: int = 1
     lease_ttl_s: float = 5.0
     max_attempts: int = 3
+    #: Longest interval between a busy worker's heartbeats (s).
+    heartbeat_s: float = 1.0
     #: Extra arguments for every segmenter (e.g. drills: ``--task-delay-ms``).
     segmenter_args: tuple[str, ...] = ()
     log_dir: Path | None = None
@@ -49,6 +51,44 @@ class GroupSpec:
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
+
+    @classmethod
+    def from_toml(cls, path: Path, **overrides: object) -> GroupSpec:
+        """Read a launch config such as ``deploy/local.toml``; ``overrides`` win over it."""
+        import tomllib
+
+        raw = tomllib.loads(path.read_text())
+        known = {
+            "router_endpoint",
+            "namespace",
+            "data_dir",
+            "segmenters",
+            "viewpoint",
+            "lease_ttl_s",
+            "heartbeat_s",
+            "max_attempts",
+        }
+        unknown = set(raw) - known
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        fields: dict[str, object] = {}
+        if "router_endpoint" in raw:
+            host, _, port = str(raw["router_endpoint"]).removeprefix("tcp/").rpartition(":")
+            if host != "127.0.0.1":
+                raise ValueError(
+                    f"{path}: a local group's router listens on 127.0.0.1, "
+                    f"got {raw['router_endpoint']!r}"
+                )
+            fields["port"] = int(port)
+        for key in ("namespace", "segmenters", "lease_ttl_s", "heartbeat_s", "max_attempts"):
+            if key in raw:
+                fields[key] = raw[key]
+        if "data_dir" in raw:
+            fields["data_dir"] = Path(raw["data_dir"])
+        if "viewpoint" in raw:
+            fields["viewpoints"] = raw["viewpoint"]
+        fields.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**fields)  # type: ignore[arg-type]
 
 
 @dataclass
@@ -71,6 +111,7 @@ class LocalCluster:
         self._supervisor = threading.Thread(target=self._supervise, daemon=True)
         s = self.spec
         connect = ["--connect", s.endpoint, "--namespace", s.namespace]
+        beat = ["--heartbeat-s", str(s.heartbeat_s)]
         self._add("router", ["router", "--listen", s.endpoint])
         self._add(
             "dispatcher",
@@ -92,6 +133,7 @@ class LocalCluster:
                     "worker",
                     "segmenter",
                     *connect,
+                    *beat,
                     "--worker-id",
                     f"segmenter-{i}",
                     *s.segmenter_args,
@@ -130,8 +172,9 @@ class LocalCluster:
         config = BusConfig(namespace=self.spec.namespace, connect=(self.spec.endpoint,))
         with open_bus(config) as bus:
             try:
-                bus.request(bus.keys.status, StatusRequest(job_id="-"), JobStatus,
-                            timeout_s=timeout_s)
+                bus.request(
+                    bus.keys.status, StatusRequest(job_id="-"), JobStatus, timeout_s=timeout_s
+                )
             except WireError:  # "no job '-'": the dispatcher is serving
                 return
 

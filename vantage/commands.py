@@ -11,6 +11,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from common.bus import DEFAULT_ENDPOINT, BusConfig, open_bus
 from common.errors import VantageError
 from common.models import Plan
 from common.wire import Event, WireError
+
+if TYPE_CHECKING:
+    from vantage.cluster import GroupSpec
 
 __all__ = ["run", "write_plan"]
 
@@ -94,28 +98,35 @@ def _worker(args: argparse.Namespace) -> int:
             stages=STAGES,
             worker_id=args.worker_id or default_worker_id(args.kind),
             task_delay_ms=args.task_delay_ms,
+            heartbeat_s=args.heartbeat_s,
         )
     )
 
 
-def _group(args: argparse.Namespace, data_dir: Path, port: int) -> object:
-    from vantage.cluster import GroupSpec, LocalCluster
+def _group_spec(args: argparse.Namespace, *, port: int | None, data_dir: Path | None) -> GroupSpec:
+    """The group to start: the --config file (if any), then the command-line options."""
+    from vantage.cluster import GroupSpec
 
-    return LocalCluster(
-        GroupSpec(
-            port=port, namespace=args.namespace, data_dir=data_dir, segmenters=args.segmenters
-        )
-    )
+    overrides = {
+        "port": port,
+        "namespace": args.namespace,
+        "data_dir": data_dir,
+        "segmenters": args.segmenters,
+    }
+    if args.config is not None:
+        return GroupSpec.from_toml(args.config, **overrides)
+    return GroupSpec(**{k: v for k, v in overrides.items() if v is not None})  # type: ignore[arg-type]
 
 
 def _up(args: argparse.Namespace) -> int:
     from common.signals import wait_for_shutdown
+    from vantage.cluster import LocalCluster
 
-    data_dir = args.data_dir or Path(".vantage/queue")
-    with _group(args, data_dir, args.port or 7447):  # type: ignore[attr-defined]
+    spec = _group_spec(args, port=args.port, data_dir=args.data_dir)
+    with LocalCluster(spec):
         print(
-            f"cluster up on tcp/127.0.0.1:{args.port or 7447}, namespace {args.namespace}, "
-            f"{args.segmenters} segmenters; Ctrl-C stops it",
+            f"cluster up on {spec.endpoint}, namespace {spec.namespace}, "
+            f"{spec.segmenters} segmenters; Ctrl-C stops it",
             file=sys.stderr,
         )
         wait_for_shutdown()
@@ -135,18 +146,16 @@ def _settings(args: argparse.Namespace) -> object:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from vantage.cluster import free_port
+    from vantage.cluster import LocalCluster, free_port
 
-    port = args.port or free_port()
     with contextlib.ExitStack() as stack:
         data_dir = args.data_dir or Path(
             stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-queue-"))
         )
-        stack.enter_context(_group(args, data_dir, port))  # type: ignore[arg-type]
-        bus_args = argparse.Namespace(
-            namespace=args.namespace, connect=f"tcp/127.0.0.1:{port}", zenoh_config=None
-        )
-        plan_json = _submit_and_wait(args, _bus(bus_args), key=None)
+        spec = _group_spec(args, port=args.port or free_port(), data_dir=data_dir)
+        stack.enter_context(LocalCluster(spec))
+        bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
+        plan_json = _submit_and_wait(args, bus, key=None)
     write_plan(plan_json, args.out, plot=args.plot, part=args.part, units=args.units)
     return 0
 

@@ -57,18 +57,34 @@ class Harness:
         self.client = Client(bus)
         self.events = Events(bus)
 
-    def submit(self, part: str = "cylinder", settings: PlanSettings = FAST,
-               key: str | None = None) -> str:
-        return self.client.submit(part_source(part, None), CameraModel.preset("paper"), settings,
-                                  idempotency_key=key).job_id
+    def submit(
+        self, part: str = "cylinder", settings: PlanSettings = FAST, key: str | None = None
+    ) -> str:
+        return self.client.submit(
+            part_source(part, None), CameraModel.preset("paper"), settings, idempotency_key=key
+        ).job_id
 
     def spawn_worker(self, kind: str, worker_id: str, *extra: str) -> subprocess.Popen[bytes]:
         """Start one more worker process outside the supervised group."""
         spec = self.cluster.spec
         return subprocess.Popen(
-            [sys.executable, "-m", "vantage.cli", "worker", kind, "--connect", spec.endpoint,
-             "--namespace", spec.namespace, "--worker-id", worker_id, *extra],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                sys.executable,
+                "-m",
+                "vantage.cli",
+                "worker",
+                kind,
+                "--connect",
+                spec.endpoint,
+                "--namespace",
+                spec.namespace,
+                "--worker-id",
+                worker_id,
+                *extra,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
 
 
 @pytest.fixture
@@ -78,8 +94,14 @@ def start_cluster(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
 
     def start(**spec: object) -> Harness:
         port = free_port()
-        cluster = LocalCluster(GroupSpec(port=port, data_dir=tmp_path / f"queue-{port}",
-                                         log_dir=tmp_path / f"logs-{port}", **spec))  # type: ignore[arg-type]
+        cluster = LocalCluster(
+            GroupSpec(
+                port=port,
+                data_dir=tmp_path / f"queue-{port}",
+                log_dir=tmp_path / f"logs-{port}",
+                **spec,
+            )
+        )  # type: ignore[arg-type]
         cluster.start()
         bus = open_bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",)))
         started.append((cluster, bus))
@@ -94,15 +116,19 @@ def start_cluster(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
 def in_process_plan(part: str = "cylinder", settings: PlanSettings = FAST) -> str:
     """The plan `vantage plan` makes for the same input: the reference for the cluster's."""
     mesh = load_source(part_source(part, None))
-    run = plan_part(mesh, CameraModel.preset("paper"), settings,
-                    software=f"vantage {__version__}")
+    run = plan_part(mesh, CameraModel.preset("paper"), settings, software=f"vantage {__version__}")
     return run.plan.to_json()
 
 
 def submit_request(source: PartSource, **overrides: object) -> SubmitRequest:
     """A valid submit of ``source``, with fields overridden."""
-    fields = dict(part_name=source.name, file_name=source.file_name,
-                  mesh_base64=base64.b64encode(source.data).decode(), units=source.units,
-                  camera=CameraModel.preset("paper"), settings=FAST)
+    fields = dict(
+        part_name=source.name,
+        file_name=source.file_name,
+        mesh_base64=base64.b64encode(source.data).decode(),
+        units=source.units,
+        camera=CameraModel.preset("paper"),
+        settings=FAST,
+    )
     fields.update(overrides)
     return SubmitRequest(**fields)  # type: ignore[arg-type]

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
 
+from common.bus import BusConfig, open_bus
 from common.camera import CameraModel
 from common.wire import (
     Ack,
@@ -19,7 +22,7 @@ from common.wire import (
     WireError,
 )
 from tests.integration.conftest import FAST, in_process_plan, submit_request
-from vantage.client import JobFailedError
+from vantage.client import Client, JobFailedError
 from vantage.parts import PartSource, part_source
 
 
@@ -27,8 +30,9 @@ from vantage.parts import PartSource, part_source
 def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> None:
     h = start_cluster(segmenters=segmenters)
     job = h.submit("cylinder", key="same-key")
-    again = h.client.submit(part_source("cylinder", None), CameraModel.preset("paper"), FAST,
-                            idempotency_key="same-key")
+    again = h.client.submit(
+        part_source("cylinder", None), CameraModel.preset("paper"), FAST, idempotency_key="same-key"
+    )
     assert again.job_id == job and again.duplicate
     h.client.wait(job)
     plan = h.client.result(job)
@@ -42,14 +46,47 @@ def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> 
         assert len(workers) >= 2, f"fov shards did not spread: {workers}"
 
 
+def test_namespaces_do_not_see_each_others_jobs(start_cluster, tmp_path) -> None:
+    h = start_cluster(segmenters=0, viewpoints=0)
+    job = h.submit("cylinder")
+    spec = h.cluster.spec
+    other = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vantage.cli",
+            "dispatcher",
+            "--connect",
+            spec.endpoint,
+            "--namespace",
+            "other",
+            "--data-dir",
+            str(tmp_path / "other"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        with open_bus(BusConfig(namespace="other", connect=(spec.endpoint,))) as bus:
+            with pytest.raises(WireError) as unknown:
+                Client(bus).status(job)  # waits until the other dispatcher serves
+            assert unknown.value.reply.error == "not_found"
+        assert h.client.status(job).state == "running"
+    finally:
+        other.terminate()
+        assert other.wait(timeout=30) == 0
+
+
 def test_sigkill_segmenter_mid_shard_loses_nothing(start_cluster) -> None:
     # slow shards make "mid-shard" certain; a short TTL makes the lost lease come back quickly
     h = start_cluster(segmenters=2, lease_ttl_s=1.5, segmenter_args=("--task-delay-ms", "400"))
     job = h.submit("cylinder")
     leased = h.events.wait_for(lambda e: e.kind == "leased" and e.stage == "fov")
     h.cluster.kill(leased.worker_id)  # SIGKILL while it holds the shard
-    requeued = h.events.wait_for(lambda e: e.kind == "requeued" and e.stage == "fov"
-                                 and e.shard == leased.shard, timeout_s=30)
+    requeued = h.events.wait_for(
+        lambda e: e.kind == "requeued" and e.stage == "fov" and e.shard == leased.shard,
+        timeout_s=30,
+    )
     assert "lease expired" in (requeued.detail or "")
     h.client.wait(job, timeout_s=120)
     assert h.client.result(job) == in_process_plan("cylinder")
@@ -63,14 +100,20 @@ def test_sigkill_segmenter_mid_shard_loses_nothing(start_cluster) -> None:
 def test_silent_worker_loses_its_lease_and_its_late_answer_is_refused(start_cluster) -> None:
     h = start_cluster(segmenters=0, viewpoints=0, lease_ttl_s=1.0)
     job = h.submit("cylinder")
-    lease = h.bus.request(h.bus.keys.lease, LeaseRequest(worker_id="frozen", stages=("sample",),
-                                                         wait_ms=5000), LeaseReply).task
+    lease = h.bus.request(
+        h.bus.keys.lease,
+        LeaseRequest(worker_id="frozen", stages=("sample",), wait_ms=5000),
+        LeaseReply,
+    ).task
     assert lease is not None and lease.job_id == job
     # no heartbeat: the dispatcher takes the task back once the TTL passes
     h.events.wait_for(lambda e: e.kind == "requeued" and e.job_id == job, timeout_s=10)
     with pytest.raises(WireError) as refused:
-        h.bus.request(h.bus.keys.complete, CompleteRequest(
-            lease_id=lease.lease_id, task_id=lease.task_id, outputs={}, facts={}), Ack)
+        h.bus.request(
+            h.bus.keys.complete,
+            CompleteRequest(lease_id=lease.lease_id, task_id=lease.task_id, outputs={}, facts={}),
+            Ack,
+        )
     assert refused.value.reply.error == "lease_lost"
     assert h.client.status(job).tasks["sample"] == {"pending": 1}
 
@@ -84,7 +127,8 @@ def test_dispatcher_sigkill_and_restart_loses_no_job(start_cluster) -> None:
     for job, seed in zip(jobs, seeds, strict=True):
         h.client.wait(job, timeout_s=150)
         assert h.client.result(job) == in_process_plan(
-            "cylinder", FAST.model_copy(update={"seed": seed}))
+            "cylinder", FAST.model_copy(update={"seed": seed})
+        )
     assert h.cluster.children["dispatcher"].restarts >= 1
 
 
@@ -95,9 +139,17 @@ def test_task_that_always_fails_is_dead_lettered_while_others_flow(start_cluster
     for attempt in range(1, 4):
         lease = h.bus.request(h.bus.keys.lease, lease_request, LeaseReply, timeout_s=20).task
         assert lease is not None and lease.job_id == poisoned and lease.attempt == attempt
-        h.bus.request(h.bus.keys.fail, FailRequest(
-            lease_id=lease.lease_id, task_id=lease.task_id, error_type="RuntimeError",
-            message="disk on fire", retryable=True), Ack)
+        h.bus.request(
+            h.bus.keys.fail,
+            FailRequest(
+                lease_id=lease.lease_id,
+                task_id=lease.task_id,
+                error_type="RuntimeError",
+                message="disk on fire",
+                retryable=True,
+            ),
+            Ack,
+        )
     h.events.wait_for(lambda e: e.kind == "dead" and e.job_id == poisoned)
     dead = h.client.dead_letters().dead
     assert [(d.task_id, d.attempts) for d in dead] == [(f"{poisoned}:sample:0", 3)]
@@ -155,8 +207,14 @@ def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_pat
     assert process is not None
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) == 0  # finished what it held, then exited cleanly
-    finished = h.events.wait_for(lambda e: e.kind == "completed" and e.shard == leased.shard
-                                 and e.stage == leased.stage and e.job_id == job)
+    finished = h.events.wait_for(
+        lambda e: (
+            e.kind == "completed"
+            and e.shard == leased.shard
+            and e.stage == leased.stage
+            and e.job_id == job
+        )
+    )
     assert finished.worker_id == "segmenter-0"
     assert not [e for e in h.events.seen if e.kind == "requeued"]
     h.client.wait(job, timeout_s=120)  # the supervisor's restarted segmenter finishes the job
