@@ -13,6 +13,7 @@ import pytest
 from common.bus import BusConfig, open_bus
 from common.camera import CameraModel
 from common.wire import (
+    MAX_MESSAGE_BYTES,
     Ack,
     CompleteRequest,
     FailRequest,
@@ -176,6 +177,10 @@ def test_bad_requests_get_clear_errors_and_the_service_keeps_serving(start_clust
     with pytest.raises(WireError) as malformed:
         h.bus.request(keys.submit, b"this is not json", SubmitReply)
     assert malformed.value.reply.error == "malformed"
+    oversized = b'{"v": 1, "part_name": "' + b"x" * (MAX_MESSAGE_BYTES + 1) + b'"}'
+    with pytest.raises(WireError) as too_large:
+        h.bus.request(keys.submit, oversized, SubmitReply, timeout_s=60)
+    assert too_large.value.reply.error == "too_large"
     source = part_source("cylinder", None)
     body = json.loads(submit_request(source).to_bytes())
     body["v"] = 99
