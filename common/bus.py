@@ -171,6 +171,17 @@ class Bus:
             )
         )
 
+    def on_departure(self, key: str, callback: Callable[[str], None]) -> None:
+        """Call ``callback(token_key)`` when a liveliness token under ``key`` disappears
+        (its process closed its session or died)."""
+        import zenoh
+
+        def sample(s: Any) -> None:
+            if s.kind == zenoh.SampleKind.DELETE:
+                callback(str(s.key_expr))
+
+        self._declared.append(self._session.liveliness().declare_subscriber(key, sample))
+
     def liveliness_token(self, key: str) -> None:
         """Declare a liveliness token, dropped when this process dies."""
         self._declared.append(self._session.liveliness().declare_token(key))

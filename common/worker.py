@@ -49,8 +49,8 @@ Compute = Callable[[str, int, dict[str, str], Callable[[str], bytes]], TaskResul
 
 
 def default_worker_id(kind: str) -> str:
-    """``<kind>-<host>-<pid>``: unique on a host, and tells an operator where to look."""
-    return f"{kind}-{socket.gethostname()}-{os.getpid()}"
+    """``<kind>-<host>``: with the pid the worker adds, tells an operator where to look."""
+    return f"{kind}-{socket.gethostname()}"
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,9 @@ class Worker:
 
     def __init__(self, bus: Bus, config: WorkerConfig, compute: Compute) -> None:
         self.bus, self.config, self.compute = bus, config, compute
+        #: The configured name plus this process's id: a restarted worker is a new
+        #: incarnation, so the departure of the old one never takes back the new one's leases.
+        self.worker_id = f"{config.worker_id}.{os.getpid()}"
         self.keys = bus.keys
         self._stopping = threading.Event()
         self._cache = _BlobCache(config.cache_bytes)
@@ -109,11 +112,11 @@ class Worker:
 
     def run(self) -> None:
         """Lease and run tasks until `stop` is called."""
-        self.bus.liveliness_token(self.keys.alive(self.config.kind, self.config.worker_id))
+        self.bus.liveliness_token(self.keys.alive(self.config.kind, self.worker_id))
         beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
         beat.start()
         request = LeaseRequest(
-            worker_id=self.config.worker_id,
+            worker_id=self.worker_id,
             stages=self.config.stages,  # type: ignore[arg-type]
             wait_ms=self.config.wait_ms,
         )
@@ -209,8 +212,8 @@ class Worker:
                 held = dict(self._held)
             if held:
                 self.bus.put(
-                    self.keys.heartbeat(self.config.worker_id),
-                    Heartbeat(worker_id=self.config.worker_id, lease_ids=tuple(held)).to_bytes(),
+                    self.keys.heartbeat(self.worker_id),
+                    Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)).to_bytes(),
                 )
             # beat as often as the tightest lease needs; idle, just watch for new leases
             time.sleep(min(held.values(), default=0.05))

@@ -316,7 +316,7 @@ def _timeline(events: list[Any], segmenters: int) -> dict[str, Any]:
                 {
                     "stage": e.stage,
                     "shard": e.shard,
-                    "worker": e.worker_id or lease.worker_id,
+                    "worker": (e.worker_id or lease.worker_id or "").rsplit(".", 1)[0],
                     "leased_ns": lease.time_ns,
                     "completed_ns": e.time_ns,
                 }
@@ -505,7 +505,8 @@ def _warm_up_cluster(
         for job in batch:
             for e in log.of(job):
                 if e.kind == "completed" and e.worker_id:
-                    ran.setdefault(e.worker_id, set()).add(e.stage)
+                    # "<name>.<pid>": the group's name of the worker
+                    ran.setdefault(e.worker_id.rsplit(".", 1)[0], set()).add(e.stage)
         if all({"sample", "planar", "fov"} <= ran.get(w, set()) for w in wanted):
             break
     first = _timeline(log.of(jobs[0]), segmenters)
@@ -576,7 +577,8 @@ def _tiny_throughput(
     for job in jobs:
         for e in log.of(job):
             if e.kind == "completed" and e.worker_id:
-                workers[e.worker_id] = workers.get(e.worker_id, 0) + 1
+                name = e.worker_id.rsplit(".", 1)[0]  # "<name>.<pid>"
+                workers[name] = workers.get(name, 0) + 1
     return {
         "jobs": count,
         "done": states.count("done"),

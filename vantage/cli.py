@@ -156,7 +156,7 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     worker = sub.add_parser("worker", help="run a stage worker")
     worker.add_argument("kind", choices=["segmenter", "viewpoint"])
     _add_bus_options(worker)
-    worker.add_argument("--worker-id", help="default: <kind>-<host>-<pid>")
+    worker.add_argument("--worker-id", help="name (default: <kind>-<host>); the pid is appended")
     worker.add_argument(
         "--heartbeat-s",
         type=float,

@@ -12,7 +12,9 @@ from __future__ import annotations
 import base64
 import contextlib
 import queue
+import threading
 import time
+from collections import defaultdict
 from collections.abc import Callable
 
 from common.bus import Bus
@@ -52,6 +54,24 @@ class Client:
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
         self.keys = bus.keys
+        self._events: dict[str, queue.Queue[Event]] | None = None
+        self._events_lock = threading.Lock()
+
+    def _follow_events(self) -> dict[str, queue.Queue[Event]]:
+        """Subscribe (once) to every event of the namespace, buffered per job, so that a job's
+        first events are not missed between its submit and its wait."""
+        with self._events_lock:
+            if self._events is None:
+                events: dict[str, queue.Queue[Event]] = defaultdict(queue.Queue)
+
+                def receive(_: str, payload: bytes) -> None:
+                    with contextlib.suppress(WireError):  # not an event: nothing to show
+                        event = decode(Event, payload)
+                        events[event.job_id].put(event)
+
+                self.bus.subscribe(self.keys.events("*"), receive)
+                self._events = events
+            return self._events
 
     def submit(
         self,
@@ -63,6 +83,7 @@ class Client:
         idempotency_key: str | None = None,
     ) -> SubmitReply:
         """Submit a part for planning; the same idempotency key returns the same job."""
+        self._follow_events()
         request = SubmitRequest(
             idempotency_key=idempotency_key,
             part_name=source.name,
@@ -105,13 +126,7 @@ class Client:
         Raises `JobFailedError` if it failed or was cancelled, `TimeoutError` after
         ``timeout_s``. Status is also polled, so a missed event never hangs the wait.
         """
-        events: queue.Queue[Event] = queue.Queue()
-
-        def receive(_: str, payload: bytes) -> None:
-            with contextlib.suppress(WireError):  # not an event: nothing to show
-                events.put(decode(Event, payload))
-
-        self.bus.subscribe(self.keys.events(job_id), receive)
+        events = self._follow_events()[job_id]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             status = self.status(job_id)

@@ -109,6 +109,7 @@ class Dispatcher:
         self.bus.serve(k.lease, self._lease_query)
         self.bus.serve(k.blob("*"), self._blob_get)
         self.bus.subscribe(k.heartbeat("*"), self._heartbeat)
+        self.bus.on_departure(f"{k.root}/alive/**", self._worker_gone)
         self._ticker.start()
         log.info("dispatcher serving %s (data in %s)", k.root, self.store.path)
 
@@ -240,6 +241,12 @@ class Dispatcher:
             log.warning("ignored heartbeat on %s: %s", key, exc)
             return
         self.store.heartbeat(beat.lease_ids, self._ttl_ns, time.time_ns())
+
+    def _worker_gone(self, token: str) -> None:
+        """A worker's liveliness token dropped (it died): requeue its tasks at once, rather
+        than after the lease TTL. A frozen worker keeps its token; the TTL catches it."""
+        worker = token.rsplit("/", 1)[-1]
+        self._publish(self.store.release_worker(worker, time.time_ns()))
 
     def _complete(self, request: CompleteRequest) -> Message:
         outcome = self.store.complete(

@@ -305,6 +305,24 @@ class Store:
                 )
             return Outcome(True, events=tuple(events), new_tasks=len(rows))
 
+    def release_worker(self, worker: str, now_ns: int) -> Outcome:
+        """Take back every lease of a worker known to be gone: requeue now, or dead-letter."""
+        with self._lock, self._tx() as db:
+            rows = db.execute(
+                "SELECT * FROM tasks WHERE state = 'leased' AND worker = ?", (worker,)
+            ).fetchall()
+            events: list[dict[str, Any]] = []
+            for row in rows:
+                self._retry_or_bury(
+                    db,
+                    row,
+                    f"worker {worker} gone (liveliness lost)",
+                    now_ns,
+                    events,
+                    backoff=False,
+                )
+            return Outcome(True, events=tuple(events), new_tasks=len(rows))
+
     def next_ready_ns(self) -> int | None:
         """When the next backed-off task becomes ready, if any is waiting."""
         with self._lock:
@@ -391,6 +409,8 @@ class Store:
         error: str,
         now_ns: int,
         events: list[dict[str, Any]],
+        *,
+        backoff: bool = True,
     ) -> None:
         if row["attempts"] >= self.policy.max_attempts:
             db.execute(
@@ -406,7 +426,7 @@ class Store:
                 events,
             )
             return
-        delay_ns = int(self.policy.backoff_s(row["attempts"], self._rng) * 1e9)
+        delay_ns = int(self.policy.backoff_s(row["attempts"], self._rng) * 1e9) if backoff else 0
         db.execute(
             "UPDATE tasks SET state = 'pending', lease_id = NULL, error = ?,"
             " not_before_ns = ? WHERE id = ?",

@@ -41,7 +41,11 @@ def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> 
     patches = json.loads(plan)["metrics"]["planar_patches"]
     assert h.client.status(job).tasks["fov"] == {"done": patches}
     h.events.wait_for(lambda e: e.kind == "job_done" and e.job_id == job)
-    workers = {e.worker_id for e in h.events.seen if e.kind == "completed" and e.stage == "fov"}
+    workers = {
+        e.worker_id.split(".")[0]
+        for e in h.events.seen  # type: ignore[union-attr]
+        if e.kind == "completed" and e.stage == "fov"
+    }
     assert workers <= {f"segmenter-{i}" for i in range(segmenters)}
     if segmenters > 1:
         assert len(workers) >= 2, f"fov shards did not spread: {workers}"
@@ -83,12 +87,13 @@ def test_sigkill_segmenter_mid_shard_loses_nothing(start_cluster) -> None:
     h = start_cluster(segmenters=2, lease_ttl_s=1.5, segmenter_args=("--task-delay-ms", "400"))
     job = h.submit("cylinder")
     leased = h.events.wait_for(lambda e: e.kind == "leased" and e.stage == "fov")
-    h.cluster.kill(leased.worker_id)  # SIGKILL while it holds the shard
+    h.cluster.kill(leased.worker_id.split(".")[0])  # SIGKILL while it holds the shard
     requeued = h.events.wait_for(
         lambda e: e.kind == "requeued" and e.stage == "fov" and e.shard == leased.shard,
         timeout_s=30,
     )
-    assert "lease expired" in (requeued.detail or "")
+    # the dead worker's liveliness token drops at once, so its shard is not left to the TTL
+    assert "liveliness lost" in (requeued.detail or "")
     h.client.wait(job, timeout_s=120)
     assert h.client.result(job) == in_process_plan("cylinder")
     patches = json.loads(h.client.result(job))["metrics"]["planar_patches"]
@@ -207,9 +212,11 @@ def test_bad_requests_get_clear_errors_and_the_service_keeps_serving(start_clust
 def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_path) -> None:
     h = start_cluster(segmenters=1, segmenter_args=("--task-delay-ms", "800"))
     job = h.submit("cylinder")
-    leased = h.events.wait_for(lambda e: e.kind == "leased" and e.worker_id == "segmenter-0")
     process = h.cluster.children["segmenter-0"].process
     assert process is not None
+    leased = h.events.wait_for(
+        lambda e: e.kind == "leased" and e.worker_id == f"segmenter-0.{process.pid}"
+    )
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) == 0  # finished what it held, then exited cleanly
     finished = h.events.wait_for(
@@ -220,7 +227,7 @@ def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_pat
             and e.job_id == job
         )
     )
-    assert finished.worker_id == "segmenter-0"
+    assert finished.worker_id == f"segmenter-0.{process.pid}"
     assert not [e for e in h.events.seen if e.kind == "requeued"]
     h.client.wait(job, timeout_s=120)  # the supervisor's restarted segmenter finishes the job
     pids = [c.process.pid for c in h.cluster.children.values() if c.process]
