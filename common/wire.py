@@ -15,6 +15,7 @@ from common.camera import CameraModel
 from common.models import PlanSettings
 
 __all__ = [
+    "INLINE_BLOB_BYTES",
     "MAX_MESSAGE_BYTES",
     "WIRE_VERSION",
     "Ack",
@@ -41,6 +42,8 @@ __all__ = [
 ]
 
 WIRE_VERSION = 1
+#: Outputs up to this size travel inside the complete request instead of a blob put.
+INLINE_BLOB_BYTES = 256 * 1024
 #: Largest message a service accepts (mesh files travel inline in a submit, base64).
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 
@@ -116,8 +119,14 @@ class CompleteRequest(Message):
 
     lease_id: str
     task_id: str
-    outputs: dict[str, str]
+    #: Output blob hashes by name, for blobs already put (large outputs).
+    outputs: dict[str, str] = {}
+    #: Small output blobs sent inline, base64 by name: saves a round trip per shard.
+    inline: dict[str, str] = {}
     facts: dict[str, Any] = {}
+    #: Ask for the worker's next task in the same round trip; the reply is then a
+    #: `LeaseReply` (its task None when nothing is ready: then long-poll as usual).
+    next: LeaseRequest | None = None
 
 
 class FailRequest(Message):

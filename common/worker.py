@@ -8,6 +8,7 @@ so a worker reads the mesh and sample of a job once however many shards it runs.
 
 from __future__ import annotations
 
+import base64
 import logging
 import os
 import socket
@@ -21,6 +22,7 @@ from typing import Any, Protocol
 from common.bus import Bus, BusConfig, NoReplyError, open_bus
 from common.errors import VantageError
 from common.wire import (
+    INLINE_BLOB_BYTES,
     Ack,
     BlobPutReply,
     CompleteRequest,
@@ -120,37 +122,54 @@ class Worker:
             stages=self.config.stages,  # type: ignore[arg-type]
             wait_ms=self.config.wait_ms,
         )
-        while not self._stopping.is_set():
-            try:
-                task = self.bus.request(
-                    self.keys.lease, request, LeaseReply, timeout_s=self.config.wait_ms / 1000 + 5
-                ).task
-            except (NoReplyError, WireError) as exc:
-                log.warning("lease failed (%s); retrying", exc)
-                self._stopping.wait(0.5)
-                continue
+        self._lease_request = request
+        task: TaskLease | None = None
+        while task is not None or not self._stopping.is_set():  # a task in hand is finished
+            if task is None:
+                try:
+                    task = self.bus.request(
+                        self.keys.lease,
+                        request,
+                        LeaseReply,
+                        timeout_s=self.config.wait_ms / 1000 + 5,
+                    ).task
+                except (NoReplyError, WireError) as exc:
+                    log.warning("lease failed (%s); retrying", exc)
+                    self._stopping.wait(0.5)
+                    continue
             if task is not None:
-                self._run_one(task)
+                task = self._run_one(task)  # the next task, when the complete brought one
         self._stopping.set()
         beat.join()
 
-    def _run_one(self, task: TaskLease) -> None:
+    def _run_one(self, task: TaskLease) -> TaskLease | None:
+        """Run one task and answer for it; return the next task if the answer brought one."""
         with self._held_lock:
             self._held[task.lease_id] = min(self.config.heartbeat_s, task.ttl_ms / 4000)
+        answer: Ack | LeaseReply | None = None
         try:
             try:
                 if self.config.task_delay_ms:
                     time.sleep(self.config.task_delay_ms / 1000)
                 result = self.compute(task.stage, task.shard, task.blobs, self._fetch)
-                outputs = {name: self._put_blob(data) for name, data in result.blobs.items()}
-                self._answer(
+                small = {n: d for n, d in result.blobs.items() if len(d) <= INLINE_BLOB_BYTES}
+                outputs = {
+                    name: self._put_blob(data)
+                    for name, data in result.blobs.items()
+                    if name not in small
+                }
+                more = None if self._stopping.is_set() else self._lease_request
+                answer = self._answer(
                     self.keys.complete,
                     CompleteRequest(
                         lease_id=task.lease_id,
                         task_id=task.task_id,
                         outputs=outputs,
+                        inline={n: base64.b64encode(d).decode() for n, d in small.items()},
                         facts=result.facts,
+                        next=more,
                     ),
+                    LeaseReply if more is not None else Ack,
                 )
             except VantageError as exc:
                 self._answer(
@@ -162,6 +181,7 @@ class Worker:
                         message=str(exc),
                         retryable=exc.retryable,
                     ),
+                    Ack,
                 )
             except Exception as exc:  # an unexpected error is worth another attempt
                 log.exception("task %s failed", task.task_id)
@@ -174,23 +194,30 @@ class Worker:
                         message=str(exc),
                         retryable=True,
                     ),
+                    Ack,
                 )
         finally:
             with self._held_lock:
                 self._held.pop(task.lease_id, None)
+        return answer.task if isinstance(answer, LeaseReply) else None
 
-    def _answer(self, key: str, message: CompleteRequest | FailRequest) -> None:
-        """Send a complete/fail, retrying while the dispatcher is unreachable."""
+    def _answer(
+        self,
+        key: str,
+        message: CompleteRequest | FailRequest,
+        reply_model: type[Ack] | type[LeaseReply],
+    ) -> Ack | LeaseReply | None:
+        """Send a complete/fail, retrying while the dispatcher is unreachable; None if refused."""
         for attempt in range(20):
             try:
-                self.bus.request(key, message, Ack, timeout_s=5.0)
-                return
+                return self.bus.request(key, message, reply_model, timeout_s=5.0)
             except WireError as exc:  # refused: the lease was lost, someone else has it
                 log.warning("%s refused: %s", message.task_id, exc.reply.message)
-                return
+                return None
             except NoReplyError:
                 time.sleep(min(0.25 * 2**attempt, 2.0))
         log.error("gave up answering for %s: dispatcher unreachable", message.task_id)
+        return None
 
     def _fetch(self, sha: str) -> bytes:
         return self._cache.get(sha, self._load_blob)

@@ -7,6 +7,8 @@ for that client only; the service keeps serving.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import logging
 import threading
 import time
@@ -249,12 +251,23 @@ class Dispatcher:
         self._publish(self.store.release_worker(worker, time.time_ns()))
 
     def _complete(self, request: CompleteRequest) -> Message:
+        outputs = dict(request.outputs)
+        for name, text in request.inline.items():
+            try:
+                outputs[name] = self.store.put_blob(base64.b64decode(text, validate=True))
+            except binascii.Error as exc:
+                raise WireError(
+                    ErrorReply(error="malformed", message=f"inline output {name!r}: {exc}")
+                ) from exc
         outcome = self.store.complete(
-            request.lease_id, request.task_id, request.outputs, request.facts, time.time_ns()
+            request.lease_id, request.task_id, outputs, request.facts, time.time_ns()
         )
         if not outcome.ok:
             return self._refused(outcome, "lease_lost")
         self._publish(outcome)
+        if request.next is not None:
+            with self._lock:
+                return LeaseReply(task=self._try_lease(request.next))
         return Ack()
 
     def _fail(self, request: FailRequest) -> Message:
