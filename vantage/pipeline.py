@@ -38,6 +38,7 @@ __all__ = [
     "plan_part",
     "planar_stage",
     "sample_stage",
+    "views_stage",
 ]
 
 #: Stage names, in order, as reported in timings and progress.
@@ -96,13 +97,30 @@ def plan_part(
         sample = sample_stage(mesh, camera, settings)
     with stage("planar"):
         planar = planar_stage(sample, camera, settings)
-    with stage("fov", planar.k):
-        patches = []
-        for patch in range(planar.k):
-            patches.append(fov_stage(sample, planar, patch, camera, settings))
-            progress("fov", patch + 1, planar.k)
+    caster = RayCaster.for_mesh(mesh)
+    patches: list[PatchSegmentation] = []
+    views: list[list[PlacedView]] = []
+    seconds = {"fov": 0.0, "viewpoints": 0.0}
+    for patch in range(planar.k):
+        start = time.perf_counter()
+        patches.append(fov_stage(sample, planar, patch, camera, settings))
+        middle = time.perf_counter()
+        views.append(views_stage(caster, sample, planar, patch, patches[-1], camera, settings))
+        seconds["fov"] += middle - start
+        seconds["viewpoints"] += time.perf_counter() - middle
+        progress("fov", patch + 1, planar.k)
+    timings.update(seconds)
     finished = finish_stage(
-        mesh, sample, planar, patches, camera, settings, software=software, timer=stage
+        mesh,
+        caster,
+        sample,
+        planar,
+        patches,
+        views,
+        camera,
+        settings,
+        software=software,
+        timer=stage,
     )
     return PlanRun(
         finished.plan, timings, sample, planar.labels, finished.view_of_point, finished.coverage
@@ -161,6 +179,33 @@ def fov_stage(
     )
 
 
+def views_stage(
+    caster: RayCaster,
+    sample: SurfaceSample,
+    planar: PlanarSegmentation,
+    patch: int,
+    segmentation: PatchSegmentation,
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> list[PlacedView]:
+    """Stage "viewpoints", one shard: clear viewpoints for the segments of planar patch
+    ``patch`` (occlusion search, halving segments that have none). Runs with its fov shard."""
+    members = np.flatnonzero(planar.labels == patch)
+    segments = [members[segmentation.labels == label] for label in range(segmentation.k)]
+    return place_views(
+        sample.points,
+        sample.normals,
+        segments,
+        camera,
+        caster,
+        OcclusionSettings(
+            max_incidence_rad=math.radians(settings.max_incidence_deg),
+            theta_max_rad=math.radians(settings.theta_max_deg),
+        ),
+        seed=derive_seed(settings.seed, _OCCLUSION, patch),
+    )
+
+
 @dataclass
 class Finished:
     """What the last stage produces: the plan and the arrays behind its pictures."""
@@ -177,35 +222,23 @@ def _untimed(name: str, steps: int = 1) -> AbstractContextManager[None]:
 
 def finish_stage(
     mesh: InspectionMesh,
+    caster: RayCaster,
     sample: SurfaceSample,
     planar: PlanarSegmentation,
     patches: list[PatchSegmentation],
+    views: list[list[PlacedView]],
     camera: CameraModel,
     settings: PlanSettings,
     *,
     software: str,
     timer: Callable[..., AbstractContextManager[None]] = _untimed,
 ) -> Finished:
-    """Stages "viewpoints", "regions" and "coverage", joined: from segments to the plan."""
+    """Stages "regions" and "coverage", joined over every patch's viewpoints: the plan."""
     seed = settings.seed
     max_inc = math.radians(settings.max_incidence_deg)
     density = planning_density(camera, settings.points_per_fov)
     points, normals = sample.points, sample.normals
-    segments = _segments_of(planar, patches)
-    caster = RayCaster.for_mesh(mesh)
-
-    with timer("viewpoints"):
-        placed = place_views(
-            points,
-            normals,
-            segments,
-            camera,
-            caster,
-            OcclusionSettings(
-                max_incidence_rad=max_inc, theta_max_rad=math.radians(settings.theta_max_deg)
-            ),
-            seed=derive_seed(seed, _OCCLUSION),
-        )
+    placed = [view for patch_views in views for view in patch_views]
     positions = np.array([p.position for p in placed])
     directions = np.array([p.direction for p in placed])
 
@@ -274,7 +307,7 @@ def finish_stage(
             for i, p in enumerate(patches)
         ),
         occluded_viewpoints=tuple(i for i, v in enumerate(placed) if v.hidden),
-        occlusion_splits=len(placed) - len(segments),
+        occlusion_splits=len(placed) - sum(p.k for p in patches),
     )
     plan = Plan(
         software=software,
@@ -285,15 +318,6 @@ def finish_stage(
         metrics=metrics,
     )
     return Finished(plan, view_of_point, coverage)
-
-
-def _segments_of(planar: PlanarSegmentation, patches: list[PatchSegmentation]) -> list[np.ndarray]:
-    """Sample indices of every FOV segment, patch by patch."""
-    segments: list[np.ndarray] = []
-    for patch, seg in enumerate(patches):
-        members = np.flatnonzero(planar.labels == patch)
-        segments += [members[seg.labels == label] for label in range(seg.k)]
-    return segments
 
 
 def _patch_of_views(placed: list[PlacedView], patch_labels: np.ndarray) -> np.ndarray:

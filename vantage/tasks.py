@@ -1,26 +1,32 @@
 """One job task, computed from bytes to bytes: what a cluster worker runs for a leased task.
 
 The job is the pipeline of `vantage.pipeline` cut at its stage boundaries: ``sample`` →
-``planar`` → one ``fov`` shard per planar patch → ``finish`` (viewpoints, occlusion, regions,
-order, verified coverage). Inputs and outputs are content-addressed blobs; this module turns
+``planar`` → one ``fov`` shard per planar patch (its FOV segments and their clear viewpoints) →
+``finish`` (regions, order, verified coverage). Inputs and outputs are content-addressed blobs; this module turns
 them into the stage functions' arguments and back, so worker and in-process planner run the
 same code on the same values.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from common.arrays import pack_arrays, unpack_arrays
 from common.jobs import JobRequest
+from common.mesh import InspectionMesh
+from common.raycast import RayCaster
 from common.sampling import SurfaceSample
 from services.segmenter.fov import PatchSegmentation
 from services.segmenter.planar import PlanarSegmentation
+from services.viewpoint.occlusion import PlacedView
 from vantage import __version__
 from vantage.parts import PartSource, load_source
-from vantage.pipeline import finish_stage, fov_stage, planar_stage, sample_stage
+from vantage.pipeline import finish_stage, fov_stage, planar_stage, sample_stage, views_stage
 
 __all__ = ["TaskOutput", "run_task"]
 
@@ -53,12 +59,26 @@ def run_task(
     planar = _unpack_planar(fetch(blobs["planar"]))
     if stage == "fov":
         patch = fov_stage(sample, planar, shard, cam, settings)
-        return TaskOutput({"patch": _pack_patch(patch)}, {"segments": patch.k})
+        _, caster = _mesh_and_caster(source, request.repair)
+        views = views_stage(caster, sample, planar, shard, patch, cam, settings)
+        return TaskOutput(
+            {"patch": _pack_patch(patch), "views": _pack_views(views)},
+            {"segments": patch.k, "viewpoints": len(views)},
+        )
     if stage == "finish":
         patches = [_unpack_patch(fetch(blobs[f"patch-{i}"])) for i in range(planar.k)]
-        mesh = load_source(source, repair=request.repair)
+        views = [_unpack_views(fetch(blobs[f"views-{i}"])) for i in range(planar.k)]
+        mesh, caster = _mesh_and_caster(source, request.repair)
         finished = finish_stage(
-            mesh, sample, planar, patches, cam, settings, software=f"vantage {__version__}"
+            mesh,
+            caster,
+            sample,
+            planar,
+            patches,
+            views,
+            cam,
+            settings,
+            software=f"vantage {__version__}",
         )
         plan = finished.plan
         return TaskOutput(
@@ -121,3 +141,45 @@ def _unpack_patch(data: bytes) -> PatchSegmentation:
         splits=int(meta["splits"]),
         pe=float(meta["pe"]),  # type: ignore[arg-type]
     )
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_mesh(
+    name: str, file_name: str, data: bytes, units: str, repair: bool
+) -> tuple[InspectionMesh, RayCaster]:
+    mesh = load_source(PartSource(name, file_name, data, units), repair=repair)
+    return mesh, RayCaster.for_mesh(mesh)
+
+
+def _mesh_and_caster(source: PartSource, repair: bool) -> tuple[InspectionMesh, RayCaster]:
+    """The job's mesh and its ray-casting scene, built once per worker process and job."""
+    return _cached_mesh(source.name, source.file_name, source.data, source.units, repair)
+
+
+def _pack_views(views: list[PlacedView]) -> bytes:
+    members = [v.members for v in views]
+    return pack_arrays(
+        {
+            "positions": np.array([v.position for v in views]).reshape(-1, 3),
+            "directions": np.array([v.direction for v in views]).reshape(-1, 3),
+            "theta": np.array([v.theta_rad for v in views], dtype=np.float64),
+            "hidden": np.array([v.hidden for v in views], dtype=np.int64),
+            "sizes": np.array([len(m) for m in members], dtype=np.int64),
+            "members": np.concatenate(members) if members else np.empty(0, np.int64),
+        }
+    )
+
+
+def _unpack_views(data: bytes) -> list[PlacedView]:
+    a, _ = unpack_arrays(data)
+    members = np.split(a["members"], np.cumsum(a["sizes"])[:-1]) if len(a["sizes"]) else []
+    return [
+        PlacedView(
+            a["positions"][i],
+            a["directions"][i],
+            members[i],
+            float(a["theta"][i]),
+            int(a["hidden"][i]),
+        )
+        for i in range(len(a["sizes"]))
+    ]

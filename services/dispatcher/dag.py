@@ -1,6 +1,6 @@
 """The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
 
-sample → planar → fov × (one shard per planar patch) → finish. It mirrors the stage order of
+sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish. It mirrors the stage order of
 `vantage.pipeline.plan_part`; the task inputs are blob hashes, the names the stage functions
 of `vantage.tasks.run_task` read.
 """
@@ -61,6 +61,7 @@ def after(
             return Step()  # the join waits for the last shard
         joined = dict(inputs)
         joined.update({f"patch-{s}": done[("fov", s)].outputs["patch"] for s in shards})
+        joined.update({f"views-{s}": done[("fov", s)].outputs["views"] for s in shards})
         return Step([("finish", 0, joined)])
     if stage == "finish":
         return Step(result_sha=outputs["plan"])

@@ -1,4 +1,4 @@
-"""The viewpoint worker: runs the finish task (placement, occlusion, regions, coverage)."""
+"""The viewpoint worker: runs the finish task (regions, order, verified coverage, the plan)."""
 
 from __future__ import annotations
 
