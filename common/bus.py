@@ -12,10 +12,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from common.errors import VantageError
 from common.wire import ErrorReply, Message, WireError
+
+if TYPE_CHECKING:
+    from common.audit import AuditRecorder
 
 __all__ = ["DEFAULT_ENDPOINT", "Bus", "BusConfig", "Keys", "NoReplyError", "open_bus", "reply"]
 
@@ -92,10 +95,11 @@ class Keys:
 class Bus:
     """An open zenoh session with typed request/reply helpers; close it, or use ``with``."""
 
-    def __init__(self, config: BusConfig) -> None:
+    def __init__(self, config: BusConfig, recorder: AuditRecorder | None = None) -> None:
         import zenoh
 
         self.config = config
+        self.recorder = recorder
         self.keys = Keys(config.namespace)
         self._session = zenoh.open(config.zenoh_config())
         self._declared: list[Any] = []
@@ -124,11 +128,15 @@ class Bus:
         repeated until ``timeout_s`` has passed; then `NoReplyError`.
         """
         deadline = time.monotonic() + timeout_s
+        seq = self.recorder.record(key, payload, "sent") if self.recorder else 0
         while True:
             remaining = deadline - time.monotonic()
             for answer in self._session.get(key, payload=payload, timeout=max(remaining, 0.01)):
                 if answer.ok is not None:
-                    return answer.ok.payload.to_bytes()
+                    data = answer.ok.payload.to_bytes()
+                    if self.recorder:
+                        self.recorder.record(key, data, "received", reply=True, sequence=seq)
+                    return data
                 raise WireError(
                     ErrorReply(error="internal", message=answer.err.payload.to_string())
                 )
@@ -157,19 +165,32 @@ class Bus:
 
     def put(self, key: str, payload: bytes) -> None:
         """Publish bytes on ``key``."""
+        if self.recorder:
+            self.recorder.record(key, payload, "sent")
         self._session.put(key, payload)
 
     def serve(self, key: str, handler: Callable[[Any], None]) -> None:
         """Declare a queryable; ``handler`` gets each query and may keep it to reply later."""
+        recorder = self.recorder
+        if recorder is not None:
+            inner = handler
+
+            def handler(query: Any) -> None:
+                inner(_RecordedQuery(query, recorder))
+
         self._declared.append(self._session.declare_queryable(key, handler))
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         """Call ``callback(key, payload)`` for every sample published on ``key``."""
-        self._declared.append(
-            self._session.declare_subscriber(
-                key, lambda sample: callback(str(sample.key_expr), sample.payload.to_bytes())
-            )
-        )
+        recorder = self.recorder
+
+        def receive(sample: Any) -> None:
+            key_expr, data = str(sample.key_expr), sample.payload.to_bytes()
+            if recorder is not None:
+                recorder.record(key_expr, data, "received")
+            callback(key_expr, data)
+
+        self._declared.append(self._session.declare_subscriber(key, receive))
 
     def on_departure(self, key: str, callback: Callable[[str], None]) -> None:
         """Call ``callback(token_key)`` when a liveliness token under ``key`` disappears
@@ -187,9 +208,30 @@ class Bus:
         self._declared.append(self._session.liveliness().declare_token(key))
 
 
-def open_bus(config: BusConfig) -> Bus:
-    """Open a session on the bus; use as ``with open_bus(cfg) as bus:``."""
-    return Bus(config)
+def open_bus(config: BusConfig, recorder: AuditRecorder | None = None) -> Bus:
+    """Open a session on the bus; use as ``with open_bus(cfg) as bus:``. With a ``recorder``,
+    every message sent or received goes to the audit trail."""
+    return Bus(config, recorder)
+
+
+class _RecordedQuery:
+    """A received query whose payload was recorded; its reply is recorded under the same
+    sequence number, so the two can be paired in the audit trail."""
+
+    def __init__(self, query: Any, recorder: AuditRecorder) -> None:
+        self._query = query
+        self._recorder = recorder
+        self.key_expr = query.key_expr
+        self.payload = query.payload
+        data = query.payload.to_bytes() if query.payload is not None else b""
+        self._sequence = recorder.record(str(query.key_expr), data, "received")
+
+    def reply(self, key_expr: Any, data: bytes) -> None:
+        self._recorder.record(str(self.key_expr), data, "sent", reply=True, sequence=self._sequence)
+        self._query.reply(key_expr, data)
+
+    def drop(self) -> None:
+        self._query.drop()
 
 
 def reply(query: Any, payload: bytes | Message) -> None:

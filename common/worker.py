@@ -17,6 +17,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 from common.bus import Bus, BusConfig, NoReplyError, open_bus
@@ -71,6 +72,8 @@ class WorkerConfig:
     task_delay_ms: int = 0
     #: Longest interval between heartbeats (s); never more than a quarter of a lease's TTL.
     heartbeat_s: float = 1.0
+    #: Where the MCAP audit trail of this worker goes; None records nothing.
+    audit_dir: Path | None = None
 
 
 class _BlobCache:
@@ -248,12 +251,22 @@ class Worker:
 
 def run_worker(config: WorkerConfig, compute: Compute) -> int:
     """Run a worker until SIGTERM or SIGINT, then drain and close."""
+    from common.audit import AuditRecorder
     from common.signals import shutdown_event
 
     stop = shutdown_event()
-    with open_bus(config.bus) as bus:
-        worker = Worker(bus, config, compute)
-        watcher = threading.Thread(target=lambda: (stop.wait(), worker.stop()), daemon=True)
-        watcher.start()
-        worker.run()
+    recorder = (
+        AuditRecorder(config.audit_dir, f"{config.worker_id}.{os.getpid()}")
+        if config.audit_dir
+        else None
+    )
+    try:
+        with open_bus(config.bus, recorder) as bus:
+            worker = Worker(bus, config, compute)
+            watcher = threading.Thread(target=lambda: (stop.wait(), worker.stop()), daemon=True)
+            watcher.start()
+            worker.run()
+    finally:
+        if recorder is not None:
+            recorder.close()
     return 0

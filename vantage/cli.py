@@ -152,10 +152,12 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     disp.add_argument("--data-dir", type=Path, default=Path(".vantage/queue"))
     disp.add_argument("--lease-ttl-s", type=float, default=5.0)
     disp.add_argument("--max-attempts", type=int, default=3)
+    disp.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
 
     worker = sub.add_parser("worker", help="run a stage worker")
     worker.add_argument("kind", choices=["segmenter", "viewpoint"])
     _add_bus_options(worker)
+    worker.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
     worker.add_argument("--worker-id", help="name (default: <kind>-<host>); the pid is appended")
     worker.add_argument(
         "--heartbeat-s",
@@ -222,6 +224,12 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--namespace", default=None, help="default: default")
     parser.add_argument("--data-dir", type=Path, default=None)
+    parser.add_argument(
+        "--audit-dir",
+        type=Path,
+        default=None,
+        help="every process records its bus traffic to MCAP files here",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -42,6 +42,8 @@ class GroupSpec:
     viewpoints: int = 1
     lease_ttl_s: float = 5.0
     max_attempts: int = 3
+    #: Every process records its bus traffic to MCAP files here (None: no audit trail).
+    audit_dir: Path | None = None
     #: Longest interval between a busy worker's heartbeats (s).
     heartbeat_s: float = 1.0
     #: Extra arguments for every segmenter (e.g. drills: ``--task-delay-ms``).
@@ -112,6 +114,7 @@ class LocalCluster:
         s = self.spec
         connect = ["--connect", s.endpoint, "--namespace", s.namespace]
         beat = ["--heartbeat-s", str(s.heartbeat_s)]
+        audit = ["--audit-dir", str(s.audit_dir)] if s.audit_dir else []
         self._add("router", ["router", "--listen", s.endpoint])
         self._add(
             "dispatcher",
@@ -124,6 +127,7 @@ class LocalCluster:
                 str(s.lease_ttl_s),
                 "--max-attempts",
                 str(s.max_attempts),
+                *audit,
             ],
         )
         for i in range(s.segmenters):
@@ -134,6 +138,7 @@ class LocalCluster:
                     "segmenter",
                     *connect,
                     *beat,
+                    *audit,
                     "--worker-id",
                     f"segmenter-{i}",
                     *s.segmenter_args,
@@ -141,7 +146,8 @@ class LocalCluster:
             )
         for i in range(s.viewpoints):
             self._add(
-                f"viewpoint-{i}", ["worker", "viewpoint", *connect, "--worker-id", f"viewpoint-{i}"]
+                f"viewpoint-{i}",
+                ["worker", "viewpoint", *connect, *beat, *audit, "--worker-id", f"viewpoint-{i}"],
             )
 
     def _add(self, name: str, args: list[str]) -> None:

@@ -80,6 +80,7 @@ def _dispatcher(args: argparse.Namespace) -> int:
             data_dir=args.data_dir,
             lease_ttl_s=args.lease_ttl_s,
             policy=RetryPolicy(max_attempts=args.max_attempts),
+            audit_dir=args.audit_dir,
         )
     )
 
@@ -99,6 +100,7 @@ def _worker(args: argparse.Namespace) -> int:
             worker_id=args.worker_id or default_worker_id(args.kind),
             task_delay_ms=args.task_delay_ms,
             heartbeat_s=args.heartbeat_s,
+            audit_dir=args.audit_dir,
         )
     )
 
@@ -112,6 +114,7 @@ def _group_spec(args: argparse.Namespace, *, port: int | None, data_dir: Path | 
         "namespace": args.namespace,
         "data_dir": data_dir,
         "segmenters": args.segmenters,
+        "audit_dir": args.audit_dir,
     }
     if args.config is not None:
         return GroupSpec.from_toml(args.config, **overrides)
@@ -155,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
         spec = _group_spec(args, port=args.port or free_port(), data_dir=data_dir)
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
-        plan_json = _submit_and_wait(args, bus, key=None)
+        plan_json = _submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
     write_plan(plan_json, args.out, plot=args.plot, part=args.part, units=args.units)
     return 0
 
@@ -181,14 +184,24 @@ def _submit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _submit_and_wait(args: argparse.Namespace, bus_config: BusConfig, key: str | None) -> str:
+def _submit_and_wait(
+    args: argparse.Namespace,
+    bus_config: BusConfig,
+    key: str | None,
+    audit_dir: Path | None = None,
+) -> str:
+    from common.audit import AuditRecorder
     from common.camera import load_camera
     from vantage.client import Client
     from vantage.parts import part_source
 
     source = part_source(args.part, args.units)
     camera = load_camera(args.camera)
-    with open_bus(bus_config) as bus:
+    recorder = AuditRecorder(audit_dir, "client") if audit_dir else None
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.callback(recorder.close)
+        bus = stack.enter_context(open_bus(bus_config, recorder))
         client = Client(bus)
         job = client.submit(
             source,

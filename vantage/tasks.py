@@ -2,9 +2,9 @@
 
 The job is the pipeline of `vantage.pipeline` cut at its stage boundaries: ``sample`` →
 ``planar`` → one ``fov`` shard per planar patch (its FOV segments and their clear viewpoints) →
-``finish`` (regions, order, verified coverage). Inputs and outputs are content-addressed blobs; this module turns
-them into the stage functions' arguments and back, so worker and in-process planner run the
-same code on the same values.
+``finish`` (regions, order, verified coverage). Inputs and outputs are content-addressed
+blobs; this module turns them into the stage functions' arguments and back, so worker and
+in-process planner run the same code on the same values.
 """
 
 from __future__ import annotations

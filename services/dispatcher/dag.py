@@ -1,8 +1,8 @@
 """The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
 
-sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish. It mirrors the stage order of
-`vantage.pipeline.plan_part`; the task inputs are blob hashes, the names the stage functions
-of `vantage.tasks.run_task` read.
+sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish.
+It mirrors the stage order of `vantage.pipeline.plan_part`; the task inputs are blob hashes,
+under the names the stage functions of `vantage.tasks.run_task` read.
 """
 
 from __future__ import annotations

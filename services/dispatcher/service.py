@@ -64,6 +64,8 @@ class DispatcherConfig:
     #: How often leases are checked for expiry and long polls for their deadline (s).
     tick_s: float = 0.05
     policy: RetryPolicy = field(default_factory=RetryPolicy)
+    #: Where the MCAP audit trail of this dispatcher goes; None records nothing.
+    audit_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if self.lease_ttl_s <= 4 * self.tick_s:
@@ -356,13 +358,19 @@ class Dispatcher:
 
 def main(config: DispatcherConfig) -> int:
     """Run a dispatcher until SIGTERM or SIGINT."""
+    from common.audit import AuditRecorder
     from common.signals import wait_for_shutdown
 
     store = Store(config.data_dir, policy=config.policy)
-    with open_bus(config.bus) as bus:
-        dispatcher = Dispatcher(bus, store, config)
-        dispatcher.start()
-        wait_for_shutdown()
-        dispatcher.stop()
-    store.close()
+    recorder = AuditRecorder(config.audit_dir, "dispatcher") if config.audit_dir else None
+    try:
+        with open_bus(config.bus, recorder) as bus:
+            dispatcher = Dispatcher(bus, store, config)
+            dispatcher.start()
+            wait_for_shutdown()
+            dispatcher.stop()
+    finally:
+        store.close()
+        if recorder is not None:
+            recorder.close()
     return 0
