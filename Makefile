@@ -19,7 +19,8 @@ setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
 # The main job on the embedded default: a local cluster (router, dispatcher, 2 segmenters,
 # a viewpoint worker) on loopback plans the paper's hollow test cylinder, then shuts down.
 demo: setup
-	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png
+	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png \
+		--audit-dir $(OUT)/audit
 
 test: setup
 	$(UV) run pytest -q

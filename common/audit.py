@@ -11,21 +11,24 @@ are recorded once per file, then referred to by SHA-256. Chunks are flushed at l
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
 import os
 import socket
+import struct
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from common import wire
 
-__all__ = ["AuditRecord", "AuditRecorder", "read_audit", "topic_for"]
+__all__ = ["AuditRecord", "AuditRecorder", "read_audit", "recover", "topic_for"]
 
 Direction = Literal["sent", "received"]
 
@@ -246,40 +249,113 @@ class AuditRecord:
     payload: dict[str, Any]
 
 
-def read_audit(path: str | Path) -> tuple[dict[str, str], list[AuditRecord]]:
+def _scan(path: str | Path) -> Iterator[Any]:
+    """Every record of an MCAP file in file order, CRCs checked; stops with `CutError` at a
+    truncation (the writer was killed), raises ``ValueError`` on anything else wrong."""
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as stream:
+        reader = StreamReader(stream, validate_crcs=True, record_size_limit=None)
+        try:
+            yield from reader.records
+        except (EOFError, EndOfFile) as exc:
+            raise CutError("end of file inside a record") from exc
+        except (McapError, ValueError, struct.error) as exc:
+            raise ValueError(
+                f"{path}: not a valid audit log ({type(exc).__name__}: {exc})"
+            ) from exc
+
+
+class CutError(Exception):
+    """The file ends in the middle of a record."""
+
+
+def read_audit(
+    path: str | Path, *, allow_unfinished: bool = True
+) -> tuple[dict[str, str], list[AuditRecord]]:
     """Read a recorder's file: its metadata and its messages in file order.
 
-    An unfinished file (the writer was killed) is read up to its last complete record, with a
-    non-seeking reader. A corrupt or tampered file raises ``ValueError`` naming the file.
+    A file whose writer was killed is read up to its last complete chunk (unless
+    ``allow_unfinished`` is False). A corrupt or tampered file (bad CRC, bad record) raises
+    ``ValueError`` naming the file.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
+    from mcap.records import Channel, Message, Metadata
 
-    path = Path(path)
-    records: list[AuditRecord] = []
     meta: dict[str, str] = {}
+    channels: dict[int, Any] = {}
+    records: list[AuditRecord] = []
     try:
-        with open(path, "rb") as stream:
-            reader = NonSeekingReader(stream, validate_crcs=True, record_size_limit=None)
-            for item in reader.iter_metadata():
-                if item.name == "vantage":
-                    meta = dict(item.metadata)
-        with open(path, "rb") as stream:
-            reader = NonSeekingReader(stream, validate_crcs=True, record_size_limit=None)
-            for _, channel, message in reader.iter_messages(log_time_order=False):
+        for record in _scan(path):
+            if isinstance(record, Metadata) and record.name == "vantage":
+                meta = dict(record.metadata)
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels[record.channel_id]
+                try:
+                    payload = json.loads(record.data)
+                except ValueError as exc:
+                    raise ValueError(
+                        f"{path}: message {record.sequence} on {channel.topic} "
+                        f"is not JSON: the file was altered"
+                    ) from exc
                 records.append(
                     AuditRecord(
                         str(path),
                         meta.get("service", "?"),
                         channel.topic,
                         channel.metadata.get("direction", "?"),
-                        message.sequence,
-                        message.log_time,
-                        json.loads(message.data),
+                        record.sequence,
+                        record.log_time,
+                        payload,
                     )
                 )
-    except (McapError, ValueError, EOFError, OSError) as exc:
-        if records and isinstance(exc, EOFError | McapError) and "truncated" in str(exc).lower():
-            return meta, records
-        raise ValueError(f"{path}: not a valid audit log ({type(exc).__name__}: {exc})") from exc
+    except CutError as cut:
+        if not allow_unfinished:
+            raise ValueError(
+                f"{path}: unfinished (cut at {cut}); run vantage audit recover on it"
+            ) from None
     return meta, records
+
+
+def recover(source: str | Path, target: str | Path) -> int:
+    """Rewrite an unfinished audit file (its writer was killed) as a complete, indexed MCAP.
+
+    Everything up to the last complete chunk is kept. Returns the number of messages written.
+    """
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.writer import CompressionType, Writer
+
+    count = 0
+    with open(target, "wb") as out:
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start(profile="vantage", library="vantage audit recover")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        with contextlib.suppress(CutError):
+            for record in _scan(source):
+                if isinstance(record, Metadata):
+                    writer.add_metadata(record.name, dict(record.metadata))
+                elif isinstance(record, Schema) and record.id not in schemas:
+                    schemas[record.id] = writer.register_schema(
+                        record.name, record.encoding, record.data
+                    )
+                elif isinstance(record, Channel) and record.id not in channels:
+                    channels[record.id] = writer.register_channel(
+                        record.topic,
+                        record.message_encoding,
+                        schemas.get(record.schema_id, 0),
+                        dict(record.metadata),
+                    )
+                elif isinstance(record, Message):
+                    writer.add_message(
+                        channels[record.channel_id],
+                        record.log_time,
+                        record.data,
+                        record.publish_time,
+                        record.sequence,
+                    )
+                    count += 1
+        writer.finish()
+    return count

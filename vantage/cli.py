@@ -206,6 +206,27 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
         if name == "result":
             cmd.add_argument("--out", type=Path, default=Path("plan.json"))
 
+    audit = sub.add_parser("audit", help="read audit trails (MCAP files or folders)")
+    audit_sub = audit.add_subparsers(dest="audit_command", required=True)
+    tl = audit_sub.add_parser("timeline", help="a job's merged, time-ordered story")
+    tl.add_argument("files", nargs="+", type=Path)
+    tl.add_argument("--job", help="job id (default: list the jobs found)")
+    tl.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    rec = audit_sub.add_parser("recover", help="rewrite an unfinished file as a valid one")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("--out", type=Path, help="default: FILE with .recovered.mcap")
+
+    replay = sub.add_parser("replay", help="re-run a recorded job and check its results")
+    replay.add_argument("files", nargs="+", type=Path)
+    replay.add_argument("--job", required=True)
+    replay.add_argument(
+        "--verify",
+        action="store_true",
+        required=True,
+        help="re-run through the in-process planner and compare every result",
+    )
+
     dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
     _add_bus_options(dead)
     dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")

@@ -46,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
         "result": _result,
         "cancel": _cancel,
         "dead-letters": _dead_letters,
+        "audit": _audit,
+        "replay": _replay,
     }[args.command]
     try:
         return handler(args)
@@ -350,3 +352,74 @@ def _dead_letters(args: argparse.Namespace) -> int:
         dead = client.dead_letters().dead
     print(json.dumps([d.model_dump() for d in dead], indent=2))
     return 0
+
+
+def _audit(args: argparse.Namespace) -> int:
+    """``vantage audit timeline``: a job's story across every service's audit file."""
+    from vantage.replay import load_records, timeline, to_json
+
+    if args.audit_command == "recover":
+        from common.audit import recover
+
+        out = args.out or args.file.with_suffix(".recovered.mcap")
+        count = recover(args.file, out)
+        print(f"wrote {out}: {count} messages recovered")
+        return 0
+    try:
+        records = load_records(args.files)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    if args.job is None:
+        jobs = sorted(
+            {
+                r.payload["job_id"]
+                for r in records
+                if r.topic == "vantage.submit.reply" and "job_id" in r.payload
+            }
+        )
+        print("\n".join(jobs) if jobs else "no jobs in these files")
+        return 0
+    try:
+        rows = timeline(records, args.job)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    if args.json:
+        print(to_json(rows))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"job {args.job}: {len(rows)} events")
+    for col in ("t (s)", "service", "event", "stage", "shard", "worker", "detail"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            f"{r.time_s:.3f}",
+            r.service,
+            r.what,
+            r.stage or "",
+            "" if r.shard is None else str(r.shard),
+            r.worker or "",
+            r.detail,
+        )
+    console = Console()
+    (console if console.is_terminal else Console(width=160)).print(table)
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """``vantage replay --verify``: re-run a recorded job; exit 1 when a result differs."""
+    from vantage.replay import load_records, verify
+
+    try:
+        records = load_records(args.files)
+        result, _ = verify(records, args.job)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    for line in result.differences:
+        print(f"DIFFERS  {line}")
+    print(
+        f"job {args.job}: {len(result.checked)} recorded results re-run, "
+        f"{len(result.differences)} differences: " + ("VERIFIED" if result.ok else "FAILED")
+    )
+    return 0 if result.ok else 1

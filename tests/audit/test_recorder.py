@@ -1,0 +1,161 @@
+"""The MCAP recorder: every wire message type round-trips; schemas are the models' own."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common import wire
+from common.audit import AuditRecorder, read_audit, recover
+from common.camera import CameraModel
+
+SAMPLES: list[tuple[str, wire.Message, bool]] = [
+    (
+        "vantage/ns/submit",
+        wire.SubmitRequest(
+            part_name="p",
+            file_name="p.stl",
+            mesh_base64="c29saWQ=",
+            units="mm",
+            camera=CameraModel.preset("paper"),
+        ),
+        False,
+    ),
+    ("vantage/ns/submit", wire.SubmitReply(job_id="j1"), True),
+    ("vantage/ns/lease", wire.LeaseRequest(worker_id="w", stages=("fov",)), False),
+    (
+        "vantage/ns/lease",
+        wire.LeaseReply(
+            task=wire.TaskLease(
+                lease_id="l",
+                task_id="j1:fov:2",
+                job_id="j1",
+                stage="fov",
+                shard=2,
+                attempt=1,
+                ttl_ms=5000,
+                blobs={"sample": "ab"},
+            )
+        ),
+        True,
+    ),
+    (
+        "vantage/ns/complete",
+        wire.CompleteRequest(lease_id="l", task_id="j1:fov:2", inline={"patch": "AAEC"}),
+        False,
+    ),
+    ("vantage/ns/complete", wire.LeaseReply(), True),
+    (
+        "vantage/ns/fail",
+        wire.FailRequest(
+            lease_id="l", task_id="j1:fov:2", error_type="E", message="m", retryable=True
+        ),
+        False,
+    ),
+    ("vantage/ns/fail", wire.Ack(), True),
+    ("vantage/ns/status", wire.StatusRequest(job_id="j1"), False),
+    (
+        "vantage/ns/status",
+        wire.JobStatus(job_id="j1", state="running", part_name="p", tasks={"fov": {"done": 1}}),
+        True,
+    ),
+    ("vantage/ns/heartbeat/w", wire.Heartbeat(worker_id="w", lease_ids=("l",)), False),
+    ("vantage/ns/events/j1", wire.Event(job_id="j1", kind="leased", time_ns=1), False),
+    ("vantage/ns/cancel", wire.CancelRequest(job_id="j1"), False),
+    ("vantage/ns/redrive", wire.RedriveRequest(task_id="j1:fov:2"), False),
+    ("vantage/ns/dead-letters", wire.DeadLettersReply(dead=()), True),
+    ("vantage/ns/result", wire.ResultReply(job_id="j1", plan_json="{}"), True),
+    ("vantage/ns/status", wire.ErrorReply(error="not_found", message="no job"), True),
+]
+
+
+def test_every_message_type_round_trips_with_its_schema(tmp_path: Path) -> None:
+    recorder = AuditRecorder(tmp_path, "unit")
+    for key, message, is_reply in SAMPLES:
+        recorder.record(key, message.to_bytes(), "sent", reply=is_reply)
+    recorder.record("vantage/ns/blob/abc", b"\x00\x01blob", "sent", reply=True)
+    recorder.record("vantage/ns/blob/abc", b"\x00\x01blob", "received", reply=True)
+    recorder.close()
+    meta, records = read_audit(recorder.path, allow_unfinished=False)
+    assert meta["service"] == "unit" and meta["pid"] == str(os.getpid())
+    assert {"host", "software", "git_commit"} <= set(meta)
+    assert [r.payload for r in records[: len(SAMPLES)]] == [
+        json.loads(m.to_bytes()) for _, m, _ in SAMPLES
+    ]
+    topics = [r.topic for r in records]
+    assert topics[:4] == [
+        "vantage.submit",
+        "vantage.submit.reply",
+        "vantage.lease",
+        "vantage.lease.reply",
+    ]
+    assert "vantage.error" in topics and "vantage.events" in topics
+    blobs = [r.payload for r in records if r.topic == "vantage.blob"]
+    assert blobs[0]["data_hex"] == "0001" + b"blob".hex()
+    assert "data_hex" not in blobs[1]  # the bytes once per file, then the hash
+    from mcap.reader import make_reader
+
+    with open(recorder.path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
+    assert schemas["SubmitRequest"] == wire.SubmitRequest.model_json_schema()
+    assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+
+
+def test_a_writer_killed_mid_run_loses_at_most_the_flush_window(tmp_path: Path) -> None:
+    script = (
+        "import sys, time\n"
+        "from common.audit import AuditRecorder\n"
+        "r = AuditRecorder(sys.argv[1], 'victim', flush_s=0.2, flush_every=10)\n"
+        "for i in range(10_000):\n"
+        '    beat = b\'{"v":1,"worker_id":"w","lease_ids":["%d"]}\' % i\n'
+        "    r.record('vantage/ns/heartbeat/w', beat, 'sent')\n"
+        "    print(i, flush=True)\n"
+        "    time.sleep(0.002)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, str(tmp_path)],
+        stdout=subprocess.PIPE,
+        cwd=Path(__file__).parents[2],
+    )
+    assert proc.stdout is not None
+    last = -1
+    while last < 300:
+        last = int(proc.stdout.readline())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    (path,) = tmp_path.glob("victim-*.mcap")
+    with pytest.raises(ValueError, match="unfinished"):
+        read_audit(path, allow_unfinished=False)
+    _, kept = read_audit(path)
+    written = last + 1
+    assert 0 < len(kept) <= written
+    # at most one flush window (0.2 s or 10 messages) of ~2 ms messages is lost
+    assert written - len(kept) <= 10 + 0.3 / 0.002
+    fixed = tmp_path / "fixed.mcap"
+    assert recover(path, fixed) == len(kept)
+    meta, again = read_audit(fixed, allow_unfinished=False)
+    assert meta["service"] == "victim"
+    assert [r.payload for r in again] == [r.payload for r in kept]
+
+
+def test_a_flipped_byte_is_detected(tmp_path: Path) -> None:
+    recorder = AuditRecorder(tmp_path, "unit")
+    for i in range(50):
+        recorder.record(
+            "vantage/ns/status", wire.StatusRequest(job_id=f"job{i:04d}").to_bytes(), "received"
+        )
+    recorder.close()
+    data = bytearray(recorder.path.read_bytes())
+    at = data.find(b"job0025")
+    data[at + 6] = ord("9")
+    tampered = tmp_path / "tampered.mcap"
+    tampered.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"tampered\.mcap"):
+        read_audit(tampered)

@@ -1,0 +1,85 @@
+"""A job run through the cluster leaves an audit trail that tells its story and replays exactly."""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from common.audit import read_audit
+from tests.integration.conftest import in_process_plan
+from vantage.cli import main
+from vantage.replay import load_records, timeline, verify
+
+
+def test_cluster_audit_trail_timeline_and_verified_replay(start_cluster, tmp_path, capsys) -> None:
+    audit = tmp_path / "audit"
+    h = start_cluster(segmenters=2, audit_dir=audit)
+    job = h.submit("cylinder")
+    h.client.wait(job)
+    plan = h.client.result(job)
+    h.cluster.stop()  # every recorder closes its file: complete, indexed MCAP
+    files = sorted(audit.glob("*.mcap"))
+    services = {read_audit(f, allow_unfinished=False)[0]["service"].split(".")[0] for f in files}
+    assert services == {"dispatcher", "segmenter-0", "segmenter-1", "viewpoint-0"}
+
+    records = load_records([audit])
+    rows = timeline(records, job)
+    done = {(r.stage, r.shard): r.worker for r in rows if r.what == "completed"}
+    patches = json.loads(plan)["metrics"]["planar_patches"]
+    assert {s for st, s in done if st == "fov"} == set(range(patches))  # every shard named
+    assert all(w and w.split(".")[0].startswith(("segmenter", "viewpoint")) for w in done.values())
+    assert rows[0].what == "submitted" and rows[-1].what == "job_done"
+
+    result, replayed = verify(records, job)
+    assert result.ok, result.differences
+    assert len(result.checked) == patches + 3  # sample, planar, every shard, finish
+    assert replayed is not None and replayed.decode() == plan == in_process_plan("cylinder")
+    assert main(["replay", str(audit), "--job", job, "--verify"]) == 0
+    assert "VERIFIED" in capsys.readouterr().out
+
+    # one altered number in the recorded plan, in a file whose CRCs are rewritten to match
+    dispatcher = next(f for f in files if f.name.startswith("dispatcher"))
+    forged = tmp_path / "forged"
+    forged.mkdir()
+    _rewrite(dispatcher, forged / dispatcher.name, job)
+    assert main(["replay", str(forged), "--job", job, "--verify"]) == 1
+    out = capsys.readouterr().out
+    assert "DIFFERS" in out and f"{job}:finish:0" in out and "plan line" in out
+
+
+def _rewrite(source: Path, target: Path, job: str) -> None:
+    """Copy an audit file, changing the coverage figure of the job's recorded plan."""
+    with open(source, "rb") as stream, open(target, "wb") as out:
+        reader = make_reader(stream)
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start()
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic,
+                    channel.message_encoding,
+                    schemas[schema.id],
+                    dict(channel.metadata),
+                )
+            data = message.data
+            body = json.loads(data)
+            if channel.topic == "vantage.complete" and body.get("task_id") == f"{job}:finish:0":
+                text = base64.b64decode(body["inline"]["plan"]).decode()
+                coverage = json.loads(text)["metrics"]["coverage"]
+                text = text.replace(f'"coverage": {coverage}', f'"coverage": {coverage + 1e-6}')
+                body["inline"]["plan"] = base64.b64encode(text.encode()).decode()
+                data = json.dumps(body).encode()
+            writer.add_message(
+                channels[channel.id], message.log_time, data, message.publish_time, message.sequence
+            )
+        writer.finish()

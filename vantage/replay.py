@@ -1,0 +1,240 @@
+"""Reading audit trails back: a job's merged timeline, and re-running it to verify it.
+
+``timeline`` merges the MCAP files of every service into one time-ordered story of a job: who
+leased which task, retries, failures, durations. ``verify`` re-runs the recorded submit through
+the in-process task functions, with the recorded seed and settings, and checks that every
+recorded result (each completed task's outputs, and the final plan) matches exactly.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from common.audit import AuditRecord, read_audit
+from common.jobs import job_request_blobs
+from common.wire import SubmitRequest
+
+__all__ = ["TimelineRow", "Verification", "job_of", "load_records", "timeline", "verify"]
+
+
+def load_records(paths: list[Path]) -> list[AuditRecord]:
+    """Every record of the given files (folders are searched for ``*.mcap``), by log time."""
+    files: list[Path] = []
+    for path in paths:
+        files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    records: list[AuditRecord] = []
+    for file in files:
+        records += read_audit(file)[1]
+    return sorted(records, key=lambda r: r.log_time_ns)
+
+
+def job_of(record: AuditRecord) -> str | None:
+    """The job a record belongs to, from its payload (job id, task id or leased task)."""
+    p = record.payload
+    if isinstance(p.get("job_id"), str):
+        return p["job_id"]
+    if isinstance(p.get("task_id"), str):
+        return p["task_id"].split(":")[0]
+    task = p.get("task")
+    if isinstance(task, dict):
+        return task.get("job_id")
+    return None
+
+
+@dataclass(frozen=True)
+class TimelineRow:
+    """One step of a job's story."""
+
+    time_s: float  # since the job's first record
+    service: str
+    what: str
+    stage: str | None
+    shard: int | None
+    worker: str | None
+    detail: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+
+def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
+    """The job's story from the dispatcher's events, with each task's duration on its worker."""
+    mine = [r for r in records if job_of(r) == job_id]
+    if not mine:
+        raise ValueError(f"no record of job {job_id} in the audit files given")
+    start = mine[0].log_time_ns
+    rows = []
+    leased_at: dict[tuple[str, int], int] = {}
+    for r in mine:
+        if r.topic != "vantage.events" or r.direction != "sent":
+            continue
+        e = r.payload
+        key = (e.get("stage"), e.get("shard"))
+        detail = e.get("detail") or ""
+        if e["kind"] == "leased":
+            leased_at[key] = e["time_ns"]  # type: ignore[index]
+        elif e["kind"] in ("completed", "failed", "requeued", "dead") and key in leased_at:
+            took = (e["time_ns"] - leased_at.pop(key)) / 1e6  # type: ignore[arg-type]
+            detail = f"{took:.1f} ms after lease" + (f"; {detail}" if detail else "")
+        if e.get("total") is not None and e["kind"] == "completed":
+            detail += f" ({e.get('done')}/{e['total']} of {e.get('stage')})"
+        rows.append(
+            TimelineRow(
+                (r.log_time_ns - start) / 1e9,
+                r.service,
+                e["kind"],
+                e.get("stage"),
+                e.get("shard"),
+                e.get("worker_id"),
+                detail,
+            )
+        )
+    return rows
+
+
+@dataclass
+class Verification:
+    """What re-running a recorded job found."""
+
+    job_id: str
+    checked: list[str] = field(default_factory=list)
+    differences: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.differences and bool(self.checked)
+
+
+def _submit_of(records: list[AuditRecord], job_id: str) -> SubmitRequest:
+    """The recorded submit that created ``job_id``: the dispatcher's received submit whose
+    reply (same file, same sequence) names the job."""
+    replies = {
+        (r.file, r.sequence)
+        for r in records
+        if r.topic == "vantage.submit.reply" and r.payload.get("job_id") == job_id
+    }
+    for r in records:
+        if (
+            r.topic == "vantage.submit"
+            and r.direction == "received"
+            and (r.file, r.sequence) in replies
+        ):
+            return SubmitRequest.model_validate(r.payload)
+    raise ValueError(
+        f"the audit files hold no submit of job {job_id} as the dispatcher "
+        f"received it; include the dispatcher's file"
+    )
+
+
+def _recorded_outputs(records: list[AuditRecord], job_id: str) -> dict[str, dict[str, str]]:
+    """Output hashes of every task of the job the dispatcher accepted, by task id."""
+    accepted = {
+        (r.file, r.sequence)
+        for r in records
+        if r.topic in ("vantage.complete.reply",) and r.direction == "sent"
+    }
+    outputs: dict[str, dict[str, str]] = {}
+    for r in records:
+        p = r.payload
+        if r.topic != "vantage.complete" or r.direction != "received" or job_of(r) != job_id:
+            continue
+        if (r.file, r.sequence) not in accepted:
+            continue  # refused (lease lost): not a result
+        shas = dict(p.get("outputs", {}))
+        shas.update(
+            {
+                name: hashlib.sha256(base64.b64decode(text)).hexdigest()
+                for name, text in p.get("inline", {}).items()
+            }
+        )
+        outputs[p["task_id"]] = shas
+    return outputs
+
+
+def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes | None]:
+    """Re-run the recorded job task by task and compare every recorded result.
+
+    Returns the verification and the recomputed plan file bytes.
+    """
+    from vantage.tasks import run_task
+
+    submit = _submit_of(records, job_id)
+    recorded = _recorded_outputs(records, job_id)
+    if not recorded:
+        raise ValueError(f"the audit files hold no accepted result of job {job_id}")
+    blobs: dict[str, bytes] = {}
+
+    def put(data: bytes) -> str:
+        sha = hashlib.sha256(data).hexdigest()
+        blobs[sha] = data
+        return sha
+
+    base = {name: put(data) for name, data in job_request_blobs(submit).items()}
+    result = Verification(job_id)
+    plan: bytes | None = None
+    inputs = dict(base)
+
+    def check(task_id: str, outputs: dict[str, bytes]) -> None:
+        mine = {name: put(data) for name, data in outputs.items()}
+        theirs = recorded.get(task_id)
+        if theirs is None:
+            result.differences.append(f"{task_id}: no recorded result to compare")
+            return
+        for name, sha in mine.items():
+            if theirs.get(name) != sha:
+                result.differences.append(
+                    f"{task_id}: output {name!r} differs: recorded {str(theirs.get(name))[:12]}, "
+                    f"recomputed {sha[:12]}"
+                )
+        result.checked.append(task_id)
+
+    out = run_task("sample", 0, inputs, blobs.__getitem__)
+    check(f"{job_id}:sample:0", out.blobs)
+    inputs["sample"] = put(out.blobs["sample"])
+    out = run_task("planar", 0, inputs, blobs.__getitem__)
+    check(f"{job_id}:planar:0", out.blobs)
+    inputs["planar"] = put(out.blobs["planar"])
+    for shard in range(int(out.facts["patches"])):
+        fov = run_task("fov", shard, inputs, blobs.__getitem__)
+        check(f"{job_id}:fov:{shard}", fov.blobs)
+        inputs[f"patch-{shard}"] = put(fov.blobs["patch"])
+        inputs[f"views-{shard}"] = put(fov.blobs["views"])
+    out = run_task("finish", 0, inputs, blobs.__getitem__)
+    check(f"{job_id}:finish:0", out.blobs)
+    plan = out.blobs["plan"]
+    _compare_plan_text(records, job_id, plan, result)
+    return result, plan
+
+
+def _compare_plan_text(
+    records: list[AuditRecord], job_id: str, plan: bytes, result: Verification
+) -> None:
+    """Say which line of a recorded plan differs from the recomputed one, when one was sent."""
+    for r in records:
+        if (
+            r.topic == "vantage.complete"
+            and r.direction == "received"
+            and r.payload.get("task_id") == f"{job_id}:finish:0"
+            and "plan" in r.payload.get("inline", {})
+        ):
+            recorded = base64.b64decode(r.payload["inline"]["plan"])
+            if recorded != plan:
+                for number, (a, b) in enumerate(
+                    zip(recorded.decode().splitlines(), plan.decode().splitlines(), strict=False), 1
+                ):
+                    if a != b:
+                        result.differences.append(
+                            f"plan line {number}: recorded {a.strip()!r}, recomputed {b.strip()!r}"
+                        )
+                        break
+            return
+
+
+def to_json(rows: list[TimelineRow]) -> str:
+    """The timeline as JSON."""
+    return json.dumps([row.as_dict() for row in rows], indent=2)
