@@ -117,42 +117,76 @@ def _git_commit() -> str:
 
 
 class AuditRecorder:
-    """Records one service's bus traffic to ``<directory>/<service>-<start>-<pid>.mcap``."""
+    """Records one service's bus traffic to ``<directory>/<service>-<start>-<pid>[-<n>].mcap``.
+
+    Files rotate when they pass ``rotate_bytes`` or ``rotate_s``; each file is complete in
+    itself (its own schemas, channels, metadata and the bytes of the blobs it mentions).
+    """
 
     def __init__(
-        self, directory: str | Path, service: str, *, flush_s: float = 1.0, flush_every: int = 100
+        self,
+        directory: str | Path,
+        service: str,
+        *,
+        flush_s: float = 1.0,
+        flush_every: int = 100,
+        rotate_bytes: int = 256 * 1024 * 1024,
+        rotate_s: float = 3600.0,
     ) -> None:
-        from mcap.writer import CompressionType, Writer
-
-        __version__ = _software_version()
-        stamp = time.strftime("%Y%m%dT%H%M%S")
-        self.path = Path(directory) / f"{service}-{stamp}-{os.getpid()}.mcap"
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, compression=CompressionType.NONE)
-        self._writer.start(profile="vantage", library=f"vantage {__version__}")
-        self._writer.add_metadata(
-            "vantage",
-            {
-                "service": service,
-                "host": socket.gethostname(),
-                "pid": str(os.getpid()),
-                "software": f"vantage {__version__}",
-                "git_commit": _git_commit(),
-                "started_ns": str(time.time_ns()),
-            },
-        )
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[tuple[str, str], int] = {}
-        self._blobs: set[str] = set()
+        self._directory = Path(directory)
+        self._directory.mkdir(parents=True, exist_ok=True)
+        self._service = service
+        self._stamp = time.strftime("%Y%m%dT%H%M%S")
+        self._meta = {
+            "service": service,
+            "host": socket.gethostname(),
+            "pid": str(os.getpid()),
+            "software": f"vantage {_software_version()}",
+            "git_commit": _git_commit(),
+            "started_ns": str(time.time_ns()),
+        }
+        self._rotate_bytes, self._rotate_s = rotate_bytes, rotate_s
         self._lock = threading.Lock()
         self._sequence = itertools.count(1)
-        self._pending = 0
         self._flush_every = flush_every
         self._closed = False
+        self.paths: list[Path] = []
+        self._open_file()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, args=(flush_s,), daemon=True)
         self._flusher.start()
+
+    @property
+    def path(self) -> Path:
+        """The file being written."""
+        return self.paths[-1]
+
+    def _open_file(self) -> None:
+        """Start a new file: header, metadata, and fresh schema/channel/blob tables."""
+        from mcap.writer import CompressionType, Writer
+
+        part = f"-{len(self.paths)}" if self.paths else ""
+        path = self._directory / f"{self._service}-{self._stamp}-{os.getpid()}{part}.mcap"
+        self.paths.append(path)
+        self._file = open(path, "wb")  # noqa: SIM115 - closed on rotation or in close()
+        self._writer = Writer(self._file, compression=CompressionType.NONE)
+        self._writer.start(profile="vantage", library=self._meta["software"])
+        self._writer.add_metadata("vantage", {**self._meta, "file_index": str(len(self.paths) - 1)})
+        self._opened = time.monotonic()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._blobs: set[str] = set()
+        self._pending = 0
+
+    def _maybe_rotate(self) -> None:
+        """Close the file and open the next once it is too big or too old (lock held)."""
+        if (
+            self._file.tell() >= self._rotate_bytes
+            or time.monotonic() - self._opened >= self._rotate_s
+        ):
+            self._writer.finish()
+            self._file.close()
+            self._open_file()
 
     def next_sequence(self) -> int:
         """A fresh sequence number, to pair a request with its reply."""
@@ -170,13 +204,14 @@ class AuditRecorder:
     ) -> int:
         """Record one payload crossing ``key``; returns its sequence number."""
         topic, schema_name, schema = topic_for(key, payload, reply=reply)
-        if topic == "vantage.blob":
-            payload = self._blob_record(key, payload)
         seq = self.next_sequence() if sequence is None else sequence
         now = time.time_ns()
         with self._lock:
             if self._closed:
                 return seq
+            self._maybe_rotate()
+            if topic == "vantage.blob":
+                payload = self._blob_record(key, payload)
             channel = self._channel(topic, schema_name, schema, direction, key)
             self._writer.add_message(
                 channel,
@@ -242,6 +277,9 @@ class AuditRecord:
 
     file: str
     service: str
+    #: The recording process (service, pid, start): with ``sequence``, pairs request and reply
+    #: across rotated files.
+    origin: str
     topic: str
     direction: str
     sequence: int
@@ -300,10 +338,12 @@ def read_audit(
                         f"{path}: message {record.sequence} on {channel.topic} "
                         f"is not JSON: the file was altered"
                     ) from exc
+                origin = ":".join(meta.get(k, "?") for k in ("service", "pid", "started_ns"))
                 records.append(
                     AuditRecord(
                         str(path),
                         meta.get("service", "?"),
+                        origin,
                         channel.topic,
                         channel.metadata.get("direction", "?"),
                         record.sequence,

@@ -112,9 +112,9 @@ class Verification:
 
 def _submit_of(records: list[AuditRecord], job_id: str) -> SubmitRequest:
     """The recorded submit that created ``job_id``: the dispatcher's received submit whose
-    reply (same file, same sequence) names the job."""
+    reply (same process, same sequence) names the job."""
     replies = {
-        (r.file, r.sequence)
+        (r.origin, r.sequence)
         for r in records
         if r.topic == "vantage.submit.reply" and r.payload.get("job_id") == job_id
     }
@@ -122,7 +122,7 @@ def _submit_of(records: list[AuditRecord], job_id: str) -> SubmitRequest:
         if (
             r.topic == "vantage.submit"
             and r.direction == "received"
-            and (r.file, r.sequence) in replies
+            and (r.origin, r.sequence) in replies
         ):
             return SubmitRequest.model_validate(r.payload)
     raise ValueError(
@@ -134,7 +134,7 @@ def _submit_of(records: list[AuditRecord], job_id: str) -> SubmitRequest:
 def _recorded_outputs(records: list[AuditRecord], job_id: str) -> dict[str, dict[str, str]]:
     """Output hashes of every task of the job the dispatcher accepted, by task id."""
     accepted = {
-        (r.file, r.sequence)
+        (r.origin, r.sequence)
         for r in records
         if r.topic in ("vantage.complete.reply",) and r.direction == "sent"
     }
@@ -143,7 +143,7 @@ def _recorded_outputs(records: list[AuditRecord], job_id: str) -> dict[str, dict
         p = r.payload
         if r.topic != "vantage.complete" or r.direction != "received" or job_of(r) != job_id:
             continue
-        if (r.file, r.sequence) not in accepted:
+        if (r.origin, r.sequence) not in accepted:
             continue  # refused (lease lost): not a result
         shas = dict(p.get("outputs", {}))
         shas.update(

@@ -159,3 +159,26 @@ def test_a_flipped_byte_is_detected(tmp_path: Path) -> None:
     tampered.write_bytes(bytes(data))
     with pytest.raises(ValueError, match=r"tampered\.mcap"):
         read_audit(tampered)
+
+
+def test_files_rotate_by_size_and_each_is_complete(tmp_path: Path) -> None:
+    recorder = AuditRecorder(tmp_path, "rotating", rotate_bytes=4096)
+    payloads = [wire.StatusRequest(job_id=f"job-{i:05d}").to_bytes() for i in range(400)]
+    for payload in payloads:
+        recorder.record("vantage/ns/status", payload, "received")
+    recorder.record("vantage/ns/blob/x", b"same bytes", "sent", reply=True)
+    recorder.close()
+    assert len(recorder.paths) > 3
+    seen = []
+    for path in recorder.paths:
+        meta, records = read_audit(path, allow_unfinished=False)
+        assert meta["service"] == "rotating"
+        seen += [
+            json.dumps(r.payload, separators=(",", ":")).encode()
+            for r in records
+            if r.topic == "vantage.status"
+        ]
+    assert seen == payloads
+    assert [int(read_audit(p)[0]["file_index"]) for p in recorder.paths] == list(
+        range(len(recorder.paths))
+    )
