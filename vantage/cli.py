@@ -217,15 +217,27 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     rec.add_argument("file", type=Path)
     rec.add_argument("--out", type=Path, help="default: FILE with .recovered.mcap")
 
-    replay = sub.add_parser("replay", help="re-run a recorded job and check its results")
+    replay = sub.add_parser(
+        "replay", help="re-run a recorded job and check it, or republish it onto the bus"
+    )
     replay.add_argument("files", nargs="+", type=Path)
-    replay.add_argument("--job", required=True)
-    replay.add_argument(
+    replay.add_argument("--job", help="the job (required with --verify)")
+    mode = replay.add_mutually_exclusive_group(required=True)
+    mode.add_argument(
         "--verify",
         action="store_true",
-        required=True,
         help="re-run through the in-process planner and compare every result",
     )
+    mode.add_argument(
+        "--republish",
+        action="store_true",
+        help="send the recorded requests again, with their timing, to --namespace",
+    )
+    replay.add_argument("--rate", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    replay.add_argument(
+        "--events", action="store_true", help="with --republish, also publish the recorded events"
+    )
+    _add_bus_options(replay)
 
     dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
     _add_bus_options(dead)

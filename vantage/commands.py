@@ -409,8 +409,21 @@ def _audit(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     """``vantage replay --verify``: re-run a recorded job; exit 1 when a result differs."""
-    from vantage.replay import load_records, verify
+    from vantage.replay import load_records, republish, verify
 
+    if args.republish:
+        try:
+            records = load_records(args.files)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from exc
+        with open_bus(_bus(args)) as bus:
+            for line in republish(
+                records, bus, rate=args.rate, job_id=args.job, events=args.events
+            ):
+                print(line)
+        return 0
+    if args.job is None:
+        raise CommandError("replay --verify needs --job JOB (vantage audit timeline lists them)")
     try:
         records = load_records(args.files)
         result, _ = verify(records, args.job)

@@ -11,15 +11,26 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from common.audit import AuditRecord, read_audit
+from common.bus import Bus, NoReplyError
 from common.jobs import job_request_blobs
 from common.wire import SubmitRequest
 
-__all__ = ["TimelineRow", "Verification", "job_of", "load_records", "timeline", "verify"]
+__all__ = [
+    "TimelineRow",
+    "Verification",
+    "job_of",
+    "load_records",
+    "republish",
+    "timeline",
+    "verify",
+]
 
 
 def load_records(paths: list[Path]) -> list[AuditRecord]:
@@ -238,3 +249,66 @@ def _compare_plan_text(
 def to_json(rows: list[TimelineRow]) -> str:
     """The timeline as JSON."""
     return json.dumps([row.as_dict() for row in rows], indent=2)
+
+
+#: The requests that come from outside the cluster: what republishing sends again.
+_INPUTS = ("vantage.submit", "vantage.cancel", "vantage.redrive")
+
+
+def republish(
+    records: list[AuditRecord],
+    bus: Bus,
+    *,
+    rate: float = 1.0,
+    job_id: str | None = None,
+    events: bool = False,
+) -> Iterator[str]:
+    """Send the recorded inputs of the cluster (submits, cancels, redrives, as the dispatcher
+    received them) to ``bus``'s namespace again, keeping their relative timing scaled by
+    ``rate``; with ``events``, also publish the dispatcher's recorded events. Yields one line
+    per message sent, with the reply.
+    """
+    if rate <= 0:
+        raise ValueError(f"rate must be positive, got {rate}")
+    jobs = {
+        (r.origin, r.sequence): r.payload.get("job_id")
+        for r in records
+        if r.topic == "vantage.submit.reply"
+    }
+    chosen = []
+    for r in records:
+        if r.direction == "received" and r.topic in _INPUTS:
+            job = jobs.get((r.origin, r.sequence)) if r.topic == "vantage.submit" else job_of(r)
+            if job_id is None or job == job_id:
+                chosen.append(r)
+        elif (
+            events
+            and r.direction == "sent"
+            and r.topic == "vantage.events"
+            and (job_id is None or job_of(r) == job_id)
+        ):
+            chosen.append(r)
+    if not chosen:
+        raise ValueError(
+            "nothing to republish: the files hold no submit, cancel or redrive "
+            "received by a dispatcher" + (f" for job {job_id}" if job_id else "")
+        )
+    start_log, start_wall = chosen[0].log_time_ns, time.monotonic()
+    for r in chosen:
+        due = start_wall + (r.log_time_ns - start_log) / 1e9 / rate
+        time.sleep(max(0.0, due - time.monotonic()))
+        verb = r.topic.split(".")[1]
+        payload = json.dumps(r.payload).encode()
+        if verb == "events":
+            bus.put(bus.keys.events(str(r.payload.get("job_id"))), payload)
+            yield f"event {r.payload.get('kind')} of {r.payload.get('job_id')}"
+            continue
+        key = {"submit": bus.keys.submit, "cancel": bus.keys.cancel, "redrive": bus.keys.redrive}[
+            verb
+        ]
+        try:
+            answer = bus.request_raw(key, payload, timeout_s=60.0)
+        except NoReplyError as exc:
+            yield f"{verb}: no reply ({exc})"
+            continue
+        yield f"{verb} -> {answer.decode()}"

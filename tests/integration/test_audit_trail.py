@@ -83,3 +83,27 @@ def _rewrite(source: Path, target: Path, job: str) -> None:
                 channels[channel.id], message.log_time, data, message.publish_time, message.sequence
             )
         writer.finish()
+
+
+def test_republish_into_a_second_namespace_reproduces_the_results(start_cluster, tmp_path) -> None:
+    audit = tmp_path / "audit"
+    first = start_cluster(segmenters=1, audit_dir=audit)
+    job = first.submit("cylinder")
+    first.client.wait(job)
+    plan = first.client.result(job)
+    first.cluster.stop()
+
+    second = start_cluster(segmenters=1, namespace="second")
+    spec = second.cluster.spec
+    from common.bus import BusConfig, open_bus
+    from vantage.client import Client
+    from vantage.replay import republish
+
+    with open_bus(BusConfig(namespace="second", connect=(spec.endpoint,))) as bus:
+        lines = list(republish(load_records([audit]), bus, rate=10.0, job_id=job))
+        assert len(lines) == 1 and lines[0].startswith("submit -> ")
+        new_job = json.loads(lines[0].removeprefix("submit -> "))["job_id"]
+        assert new_job != job
+        client = Client(bus)
+        client.wait(new_job)
+        assert client.result(new_job) == plan
