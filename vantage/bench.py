@@ -600,8 +600,11 @@ def _bench_one_cluster(
     tiny_jobs: int,
     probe_iterations: int,
     log_dir: Path | None,
+    audit: bool = False,
 ) -> dict[str, Any]:
-    """Start a cluster of ``segmenters`` segmenters, measure it, stop it (also on errors)."""
+    """Start a cluster of ``segmenters`` segmenters, measure it, stop it (also on errors).
+
+    With ``audit``, every process records its bus traffic to MCAP (to measure its cost)."""
     from common.bus import BusConfig, open_bus
     from vantage.client import Client
     from vantage.cluster import GroupSpec, LocalCluster, free_port
@@ -614,6 +617,7 @@ def _bench_one_cluster(
             data_dir=data_dir,
             segmenters=segmenters,
             log_dir=log_dir / f"segmenters-{segmenters}" if log_dir else None,
+            audit_dir=data_dir / "audit" if audit else None,
         )
         cluster = LocalCluster(spec)
         stack.callback(cluster.stop)  # registered first: a failed start still stops its children
@@ -682,6 +686,7 @@ def bench_cluster(
     camera: CameraModel | None = None,
     probe_iterations: int = 50,
     log_dir: Path | None = None,
+    audit: bool = False,
 ) -> dict[str, Any]:
     """Plan ``part`` on a local cluster per segmenter count; the measurements as JSON.
 
@@ -716,6 +721,7 @@ def bench_cluster(
             tiny_jobs=tiny_jobs,
             probe_iterations=probe_iterations,
             log_dir=log_dir,
+            audit=audit,
         )
         for n in segmenters
     ]
@@ -830,6 +836,7 @@ def run_bench(args: argparse.Namespace) -> int:
                 tiny_jobs=args.tiny_jobs,
                 camera=camera,
                 log_dir=args.log_dir,
+                audit=args.audit,
             ),
         }
         _print_cluster(result["cluster"])

@@ -112,6 +112,11 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--log-dir", type=Path, help="with --cluster: keep each cluster process's log here"
     )
+    bench.add_argument(
+        "--audit",
+        action="store_true",
+        help="with --cluster: every process records to MCAP (compare with and without)",
+    )
 
     camera = sub.add_parser("camera", help="show a camera's derived optics")
     camera.add_argument("camera", nargs="?", default="paper")
