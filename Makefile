@@ -20,7 +20,7 @@ setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
 # a viewpoint worker) on loopback plans the paper's hollow test cylinder, then shuts down.
 demo: setup
 	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png \
-		--audit-dir $(OUT)/audit
+		--audit-dir $(OUT)/audit --scene $(OUT)/scene.mcap
 
 test: setup
 	$(UV) run pytest -q

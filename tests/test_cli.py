@@ -75,3 +75,27 @@ def test_help_does_not_import_heavy_libraries() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_plan_scene_and_export_scene_give_the_same_foxglove_file(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    out, scene, exported = tmp_path / "p.json", tmp_path / "s.mcap", tmp_path / "e.mcap"
+    assert (
+        main(["plan", "cylinder", "--quiet", "--out", str(out), "--scene", str(scene), *FAST]) == 0
+    )
+    assert (
+        main(["audit", "export-scene", str(out), "--part", "cylinder", "--out", str(exported)]) == 0
+    )
+    topics = []
+    for path in (scene, exported):
+        with open(path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+        topics.append(sorted(c.topic for c in summary.channels.values()))
+        assert {s.name for s in summary.schemas.values()} == {
+            "foxglove.SceneUpdate",
+            "foxglove.PointCloud",
+            "foxglove.PosesInFrame",
+            "foxglove.FrameTransform",
+        }
+    assert topics[0] == topics[1] == ["/frusta", "/part", "/segments", "/tf", "/viewpoints"]

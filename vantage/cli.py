@@ -68,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_plan_options(plan)
     plan.add_argument("--out", type=Path, default=Path("plan.json"), help="plan JSON to write")
     plan.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
+    plan.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
     plan.add_argument("--quiet", action="store_true", help="no progress display")
 
     bench = sub.add_parser("bench", help="benchmark the planner on a set of parts")
@@ -188,6 +189,7 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     _add_group_options(run)
     run.add_argument("--out", type=Path, default=Path("plan.json"))
     run.add_argument("--plot", type=Path)
+    run.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
     run.add_argument("--quiet", action="store_true")
 
     submit = sub.add_parser("submit", help="submit a part to a running cluster")
@@ -217,6 +219,13 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     tl.add_argument("files", nargs="+", type=Path)
     tl.add_argument("--job", help="job id (default: list the jobs found)")
     tl.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    scene = audit_sub.add_parser("export-scene", help="a plan's Foxglove scene (MCAP)")
+    scene.add_argument("plan", type=Path, help="the plan JSON")
+    scene.add_argument("--part", required=True, help="the part it was planned for")
+    scene.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    scene.add_argument("--job", help="job id to note in the scene's metadata")
+    scene.add_argument("--out", type=Path, default=Path("scene.mcap"))
 
     rec = audit_sub.add_parser("recover", help="rewrite an unfinished file as a valid one")
     rec.add_argument("file", type=Path)
@@ -324,6 +333,10 @@ def _plan(args: argparse.Namespace) -> int:
         from vantage.plot import render_plan
 
         render_plan(run, mesh, args.plot)
+    if args.scene:
+        from vantage.scene import export_scene
+
+        export_scene(run, mesh, args.scene)
     m = run.plan.metrics
     print(
         f"{source.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "

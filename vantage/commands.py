@@ -11,7 +11,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -161,7 +161,9 @@ def _run(args: argparse.Namespace) -> int:
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
         plan_json = _submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
-    write_plan(plan_json, args.out, plot=args.plot, part=args.part, units=args.units)
+    write_plan(
+        plan_json, args.out, plot=args.plot, scene=args.scene, part=args.part, units=args.units
+    )
     return 0
 
 
@@ -250,26 +252,38 @@ def write_plan(
     out: Path,
     *,
     plot: Path | None = None,
+    scene: Path | None = None,
     part: str | None = None,
     units: str | None = None,
+    job_id: str | None = None,
 ) -> None:
-    """Write a plan file and print its metrics; with ``plot``, also its picture."""
+    """Write a plan file and print its metrics; with ``plot`` its picture, with ``scene`` its
+    Foxglove scene (MCAP)."""
     plan = Plan.model_validate_json(plan_json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(plan_json)
-    if plot is not None and part is not None:
-        _plot(plan, part, units, plot)
+    if (plot is not None or scene is not None) and part is not None:
+        run, mesh = rebuild_run(plan, part, units)
+        if plot is not None:
+            from vantage.plot import render_plan
+
+            render_plan(run, mesh, plot)
+        if scene is not None:
+            from vantage.scene import export_scene
+
+            export_scene(run, mesh, scene, job_id=job_id)
     m = plan.metrics
     print(
         f"{plan.part.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
         f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
         f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}"
     )
-    print(f"wrote {out}" + (f" and {plot}" if plot else ""))
+    print(f"wrote {out}" + "".join(f" and {p}" for p in (plot, scene) if p))
 
 
-def _plot(plan: Plan, part: str, units: str | None, path: Path) -> None:
-    """Picture a plan made elsewhere: rebuild its sample and coverage from the plan's poses."""
+def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
+    """A plan made elsewhere with the arrays its pictures need: the planning sample (re-drawn
+    with the plan's seed), each point's viewpoint and the verified coverage of its poses."""
     import math
 
     from common.coverage import imaged_pairs, verify_coverage
@@ -277,7 +291,6 @@ def _plot(plan: Plan, part: str, units: str | None, path: Path) -> None:
     from common.seeding import derive_seed
     from vantage.parts import load_source, part_source
     from vantage.pipeline import PlanRun, sample_stage
-    from vantage.plot import render_plan
 
     mesh = load_source(part_source(part, units))
     sample = sample_stage(mesh, plan.camera, plan.settings)
@@ -306,11 +319,8 @@ def _plot(plan: Plan, part: str, units: str | None, path: Path) -> None:
     )
     view_of_point = np.zeros(len(sample), dtype=np.int64)
     view_of_point[points[::-1]] = views[::-1]  # the first viewpoint that images each point
-    render_plan(
-        PlanRun(plan, {}, sample, np.zeros(len(sample), np.int64), view_of_point, coverage),
-        mesh,
-        path,
-    )
+    run = PlanRun(plan, {}, sample, np.zeros(len(sample), np.int64), view_of_point, coverage)
+    return run, mesh
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -358,6 +368,14 @@ def _audit(args: argparse.Namespace) -> int:
     """``vantage audit timeline``: a job's story across every service's audit file."""
     from vantage.replay import load_records, timeline, to_json
 
+    if args.audit_command == "export-scene":
+        plan = Plan.model_validate_json(args.plan.read_text())
+        from vantage.scene import export_scene
+
+        run, mesh = rebuild_run(plan, args.part, args.units)
+        export_scene(run, mesh, args.out, job_id=args.job)
+        print(f"wrote {args.out}: open it in Foxglove (3D panel: /part, /segments, /frusta)")
+        return 0
     if args.audit_command == "recover":
         from common.audit import recover
 
