@@ -175,34 +175,25 @@ class Worker:
                     LeaseReply if more is not None else Ack,
                 )
             except VantageError as exc:
-                self._answer(
-                    self.keys.fail,
-                    FailRequest(
-                        lease_id=task.lease_id,
-                        task_id=task.task_id,
-                        error_type=type(exc).__name__,
-                        message=str(exc),
-                        retryable=exc.retryable,
-                    ),
-                    Ack,
-                )
+                self._report_failure(task, exc, retryable=exc.retryable)
             except Exception as exc:  # an unexpected error is worth another attempt
                 log.exception("task %s failed", task.task_id)
-                self._answer(
-                    self.keys.fail,
-                    FailRequest(
-                        lease_id=task.lease_id,
-                        task_id=task.task_id,
-                        error_type=type(exc).__name__,
-                        message=str(exc),
-                        retryable=True,
-                    ),
-                    Ack,
-                )
+                self._report_failure(task, exc, retryable=True)
         finally:
             with self._held_lock:
                 self._held.pop(task.lease_id, None)
         return answer.task if isinstance(answer, LeaseReply) else None
+
+    def _report_failure(self, task: TaskLease, exc: Exception, *, retryable: bool) -> None:
+        """Tell the dispatcher a task failed, and whether another attempt may help."""
+        failure = FailRequest(
+            lease_id=task.lease_id,
+            task_id=task.task_id,
+            error_type=type(exc).__name__,
+            message=str(exc),
+            retryable=retryable,
+        )
+        self._answer(self.keys.fail, failure, Ack)
 
     def _answer(
         self,
