@@ -48,7 +48,7 @@ class TaskResult(Protocol):
     facts: dict[str, Any]
 
 
-Compute = Callable[[str, int, dict[str, str], Callable[[str], bytes]], TaskResult]
+Compute = Callable[[TaskLease, Callable[[str], bytes]], TaskResult]
 
 
 def default_worker_id(kind: str) -> str:
@@ -154,7 +154,7 @@ class Worker:
             try:
                 if self.config.task_delay_ms:
                     time.sleep(self.config.task_delay_ms / 1000)
-                result = self.compute(task.stage, task.shard, task.blobs, self._fetch)
+                result = self.compute(task, self._fetch)
                 small = {n: d for n, d in result.blobs.items() if len(d) <= INLINE_BLOB_BYTES}
                 outputs = {
                     name: self._put_blob(data)

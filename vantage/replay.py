@@ -37,7 +37,11 @@ def load_records(paths: list[Path]) -> list[AuditRecord]:
     """Every record of the given files (folders are searched for ``*.mcap``), by log time."""
     files: list[Path] = []
     for path in paths:
-        files += sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+        # a folder's audit files; the per-job Foxglove scenes beside them are not audit logs
+        if path.is_dir():
+            files += sorted(f for f in path.glob("*.mcap") if not f.name.startswith("scene-"))
+        else:
+            files.append(path)
     records: list[AuditRecord] = []
     for file in files:
         records += read_audit(file)[1]

@@ -37,6 +37,9 @@ class TaskOutput:
 
     blobs: dict[str, bytes]
     facts: dict[str, Any]
+    #: In-process results a worker adapter may use beyond the blobs (the finish task gives
+    #: the `Finished` plan with its arrays, and the mesh, for the job's Foxglove scene).
+    detail: Any = None
 
 
 def run_task(
@@ -84,6 +87,7 @@ def run_task(
         return TaskOutput(
             {"plan": plan.to_json().encode()},
             {"viewpoints": plan.metrics.viewpoints, "coverage": plan.metrics.coverage},
+            detail=(finished, sample, planar.labels, mesh),
         )
     raise ValueError(f"unknown stage {stage!r}")
 

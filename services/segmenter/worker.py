@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from common.worker import WorkerConfig, run_worker
+from collections.abc import Callable
+
+from common.wire import TaskLease
+from common.worker import TaskResult, WorkerConfig, run_worker
 
 __all__ = ["STAGES", "main"]
 
@@ -13,4 +16,7 @@ def main(config: WorkerConfig) -> int:
     """Serve segmentation tasks until SIGTERM; any number of segmenters may run at once."""
     from vantage.tasks import run_task
 
-    return run_worker(config, run_task)
+    def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
+        return run_task(task.stage, task.shard, task.blobs, fetch)
+
+    return run_worker(config, compute)

@@ -22,7 +22,8 @@ def test_cluster_audit_trail_timeline_and_verified_replay(start_cluster, tmp_pat
     h.client.wait(job)
     plan = h.client.result(job)
     h.cluster.stop()  # every recorder closes its file: complete, indexed MCAP
-    files = sorted(audit.glob("*.mcap"))
+    assert (audit / f"scene-{job}.mcap").is_file()  # the job's Foxglove scene, written live
+    files = sorted(f for f in audit.glob("*.mcap") if not f.name.startswith("scene-"))
     services = {read_audit(f, allow_unfinished=False)[0]["service"].split(".")[0] for f in files}
     assert services == {"dispatcher", "segmenter-0", "segmenter-1", "viewpoint-0"}
 
