@@ -1,0 +1,344 @@
+"""The inspection cell: where the part, the camera and an optional turntable sit around a UR5e.
+
+Frames (all homogeneous 4×4 transforms, metres and radians):
+
+* *Base*: the robot base frame of :mod:`services.robot_bridge.kinematics`.
+* *Part*: the frame a plan's viewpoints are given in. ``base→part = fixture · Rz(angle)``: the
+  turntable, if any, turns the part about the fixture's z axis by ``angle``.
+* *Flange*: the robot flange (``tool0``).
+* *Camera*: the camera's optical frame, OpenCV convention: z along the optical axis (camera
+  toward the part), x to the right of the image and y down it. ``flange→camera = hand_eye``.
+
+:func:`reachability` answers, for every viewpoint of a plan, whether the arm can put the camera
+there, at which turntable angle, and with which joint vector. It checks kinematic reach and joint
+limits only: **no collision checking** (arm with part, fixture, turntable, camera cable or
+itself) is done, so a reachable viewpoint may still be unusable.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.models import Plan, Viewpoint
+from services.robot_bridge.kinematics import (
+    IKSolutions,
+    JointLimits,
+    inverse,
+    nearest_solution,
+)
+
+__all__ = [
+    "HOME_Q",
+    "Cell",
+    "Reach",
+    "camera_pose",
+    "flange_targets",
+    "reachability",
+    "rot_z",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: A UR5e start configuration (rad): upper arm up, forearm horizontal, flange pointing down.
+HOME_Q: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
+
+def _default_hand_eye() -> FloatArray:
+    t = np.eye(4)
+    t[2, 3] = 0.10  # optical centre 0.10 m out along flange z, optical axis = flange z
+    return t
+
+
+def _default_fixture() -> FloatArray:
+    t = np.eye(4)
+    t[:3, 3] = (0.45, 0.0, 0.05)
+    return t
+
+
+def _check_transform(t: ArrayLike, name: str) -> FloatArray:
+    t = np.array(t, dtype=float)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise ValueError(f"Cell.{name} must be a finite 4×4 transform, got shape {t.shape}")
+    r = t[:3, :3]
+    if (
+        not np.allclose(r.T @ r, np.eye(3), atol=1e-9)
+        or np.linalg.det(r) <= 0
+        or not np.allclose(t[3], (0, 0, 0, 1))
+    ):
+        raise ValueError(f"Cell.{name} must be a rigid transform (orthonormal, det +1)")
+    t.setflags(write=False)
+    return t
+
+
+def rot_z(angle: ArrayLike) -> FloatArray:
+    """Homogeneous rotation(s) about z by ``angle`` (rad), shape (..., 4, 4)."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    t = np.zeros((*a.shape, 4, 4))
+    t[..., 0, 0], t[..., 0, 1], t[..., 1, 0], t[..., 1, 1] = c, -s, s, c
+    t[..., 2, 2] = t[..., 3, 3] = 1.0
+    return t
+
+
+def _rigid_inverse(t: FloatArray) -> FloatArray:
+    out = np.eye(4)
+    out[:3, :3] = t[:3, :3].T
+    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """The robot, camera, fixture and turntable of an inspection cell.
+
+    Attributes
+    ----------
+    hand_eye : ndarray, shape (4, 4)
+        Flange → camera optical frame. Default: optical centre 0.10 m along flange z, optical
+        axis along flange z, image x along flange x.
+    fixture : ndarray, shape (4, 4)
+        Base → part frame with the turntable at angle 0. Default: part origin at
+        (0.45, 0.0, 0.05) m in the base, axes parallel to the base's.
+    turntable_angles_rad : tuple of float
+        Turntable angles to try, in order of preference, turning the part about the fixture's
+        z axis. Default ``(0.0,)``: no turntable.
+    joint_limits : JointLimits
+        Default the UR5e's.
+    """
+
+    hand_eye: FloatArray = field(default_factory=_default_hand_eye)
+    fixture: FloatArray = field(default_factory=_default_fixture)
+    turntable_angles_rad: tuple[float, ...] = (0.0,)
+    joint_limits: JointLimits = field(default_factory=JointLimits.ur5e)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hand_eye", _check_transform(self.hand_eye, "hand_eye"))
+        object.__setattr__(self, "fixture", _check_transform(self.fixture, "fixture"))
+        angles = tuple(float(a) for a in self.turntable_angles_rad)
+        if not angles or not all(math.isfinite(a) for a in angles):
+            raise ValueError("Cell.turntable_angles_rad must be a non-empty tuple of finite angles")
+        object.__setattr__(self, "turntable_angles_rad", angles)
+
+    @classmethod
+    def with_turntable(cls, n: int, **kwargs: object) -> Cell:
+        """A cell whose turntable stops at ``n`` equally spaced angles 0, 2π/n, …"""
+        if n < 1:
+            raise ValueError(f"n must be at least 1, got {n}")
+        angles = tuple(2 * math.pi * i / n for i in range(n))
+        return cls(turntable_angles_rad=angles, **kwargs)  # type: ignore[arg-type]
+
+
+def camera_pose(position: ArrayLike, direction: ArrayLike, up: ArrayLike) -> FloatArray:
+    """Optical-frame pose(s) of a camera: z = direction, y = −up, x = y × z.
+
+    ``up`` is made orthogonal to ``direction`` first (it should already be), and both are
+    normalised, so the rotation is orthonormal with determinant +1.
+
+    Parameters
+    ----------
+    position, direction, up : array_like, shape (..., 3)
+        Camera centre (m), optical axis (camera toward the scene) and image-up vector.
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 4)
+        Transform from the camera's optical frame to the frame the inputs are given in.
+
+    Raises
+    ------
+    ValueError
+        If a direction is zero or ``up`` is parallel to it.
+    """
+    p = np.asarray(position, dtype=float)
+    z = np.asarray(direction, dtype=float)
+    u = np.asarray(up, dtype=float)
+    p, z, u = np.broadcast_arrays(p, z, u)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"position, direction and up must have shape (..., 3), got {p.shape}")
+    zn = np.linalg.norm(z, axis=-1, keepdims=True)
+    if np.any(zn < 1e-12):
+        raise ValueError("direction must be non-zero")
+    z = z / zn
+    u = u - np.sum(u * z, axis=-1, keepdims=True) * z
+    un = np.linalg.norm(u, axis=-1, keepdims=True)
+    if np.any(un < 1e-9):
+        raise ValueError("up must not be parallel to direction")
+    y = -u / un
+    x = np.cross(y, z)
+    t = np.zeros((*p.shape[:-1], 4, 4))
+    t[..., :3, 0], t[..., :3, 1], t[..., :3, 2], t[..., :3, 3] = x, y, z, p
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def _viewpoints(plan: Plan | Sequence[Viewpoint]) -> tuple[Viewpoint, ...]:
+    return tuple(plan.viewpoints if isinstance(plan, Plan) else plan)
+
+
+def _camera_poses(viewpoints: Sequence[Viewpoint]) -> FloatArray:
+    if not viewpoints:
+        return np.zeros((0, 4, 4))
+    return camera_pose(
+        [v.position for v in viewpoints],
+        [v.direction for v in viewpoints],
+        [v.up for v in viewpoints],
+    )
+
+
+def flange_targets(cell: Cell, plan: Plan | Sequence[Viewpoint], angle: float) -> FloatArray:
+    """Base → flange poses that put the camera on every viewpoint, turntable at ``angle``.
+
+    ``base→flange = fixture · Rz(angle) · part→camera · hand_eye⁻¹``.
+
+    Parameters
+    ----------
+    cell : Cell
+    plan : Plan or sequence of Viewpoint
+        Viewpoints in the part frame; rows follow ``plan.viewpoints``.
+    angle : float
+        Turntable angle (rad).
+
+    Returns
+    -------
+    ndarray, shape (v, 4, 4)
+    """
+    cams = _camera_poses(_viewpoints(plan))
+    base_part = cell.fixture @ rot_z(angle)
+    return base_part @ cams @ _rigid_inverse(cell.hand_eye)
+
+
+@dataclass(frozen=True, eq=False)
+class Reach:
+    """Where and how the arm reaches each viewpoint. Rows follow ``plan.viewpoints``.
+
+    Attributes
+    ----------
+    viewpoint_ids : ndarray of int, shape (v,)
+    order : ndarray of int, shape (v,)
+        Each viewpoint's position in the visiting sequence (``Viewpoint.order``).
+    angle_index : ndarray of int, shape (v,)
+        Index into ``Cell.turntable_angles_rad`` of the angle used; −1 if unreachable.
+    angle_rad : ndarray, shape (v,)
+        That angle (rad); NaN if unreachable.
+    q : ndarray, shape (v, 6)
+        Joint vector (rad, unwrapped, within the joint limits); NaN rows if unreachable.
+    solution_index : ndarray of int, shape (v,)
+        Which of the eight IK branches was chosen; −1 if unreachable.
+    flange : ndarray, shape (v, 4, 4)
+        Base → flange target at the chosen angle; NaN if unreachable.
+    unreachable : tuple of (int, str)
+        ``(viewpoint id, reason)`` of every viewpoint no turntable angle reaches.
+    """
+
+    viewpoint_ids: NDArray[np.intp]
+    order: NDArray[np.intp]
+    angle_index: NDArray[np.intp]
+    angle_rad: FloatArray
+    q: FloatArray
+    solution_index: NDArray[np.intp]
+    flange: FloatArray
+    unreachable: tuple[tuple[int, str], ...]
+
+    @property
+    def reachable(self) -> NDArray[np.bool_]:
+        """Whether each viewpoint was reached, shape (v,)."""
+        return self.angle_index >= 0
+
+    @property
+    def n_reachable(self) -> int:
+        """How many viewpoints were reached."""
+        return int(self.reachable.sum())
+
+
+def _take(sol: IKSolutions, i: int) -> IKSolutions:
+    """The solutions of pose ``i`` of a batch of shape (v,)."""
+    return IKSolutions(
+        q=sol.q[i],
+        valid=sol.valid[i],
+        reachable=sol.reachable[i],
+        reason=sol.reason[i],
+        wrist_singular=sol.wrist_singular[i],
+        shoulder_singular=sol.shoulder_singular[i],
+        joint_limits=sol.joint_limits,
+    )
+
+
+def _reason(reasons: Sequence[str], angles: Sequence[float]) -> str:
+    if len(set(reasons)) == 1:
+        return reasons[0] if len(reasons) == 1 else f"{reasons[0]} at every turntable angle"
+    return "; ".join(f"{math.degrees(a):.1f}°: {r}" for a, r in zip(angles, reasons, strict=True))
+
+
+def reachability(
+    cell: Cell, plan: Plan | Sequence[Viewpoint], q_start: ArrayLike | None = None
+) -> Reach:
+    """Turntable angle and joint vector that reach every viewpoint of a plan.
+
+    Per viewpoint the first turntable angle (in ``cell.turntable_angles_rad`` order) at which
+    some IK solution lies within the joint limits is used. Viewpoints are then taken in visiting
+    order (``Viewpoint.order``), and each gets the solution at its angle nearest (joint-space,
+    2π equivalents considered) the previous reached viewpoint's joints, starting from
+    ``q_start``. Unreachable viewpoints are skipped in that chain.
+
+    Kinematic reach and joint limits only: no collision checking of any kind.
+
+    Parameters
+    ----------
+    cell : Cell
+    plan : Plan or sequence of Viewpoint
+    q_start : array_like, shape (6,), optional
+        Joints before the first viewpoint (rad); default :data:`HOME_Q`.
+
+    Returns
+    -------
+    Reach
+    """
+    vps = _viewpoints(plan)
+    n = len(vps)
+    q_prev = np.asarray(HOME_Q if q_start is None else q_start, dtype=float)
+    if q_prev.shape != (6,) or not np.all(np.isfinite(q_prev)):
+        raise ValueError(f"q_start must be 6 finite joint angles, got {q_prev!r}")
+    angles = cell.turntable_angles_rad
+    cams = _camera_poses(vps)
+    hand_eye_inv = _rigid_inverse(cell.hand_eye)
+
+    # IK of all viewpoints at every angle: (A, v, 4, 4) → batch (A, v), vectorised per angle.
+    flanges = cell.fixture @ rot_z(np.asarray(angles))[:, None] @ cams @ hand_eye_inv
+    sols = [inverse(flanges[a], cell.joint_limits) for a in range(len(angles))]
+    ok = np.stack([s.any_valid for s in sols]) if n else np.zeros((len(angles), 0), bool)
+    angle_index = np.where(ok.any(axis=0), np.argmax(ok, axis=0), -1).astype(np.intp)
+
+    q = np.full((n, 6), np.nan)
+    sol_index = np.full(n, -1, dtype=np.intp)
+    flange = np.full((n, 4, 4), np.nan)
+    order = np.array([v.order for v in vps], dtype=np.intp)
+    for i in np.argsort(order, kind="stable"):
+        a = angle_index[i]
+        if a < 0:
+            continue
+        qi, k, good = nearest_solution(_take(sols[a], i), q_prev)
+        assert bool(good)  # any_valid implies a solution within the limits
+        q[i], sol_index[i], flange[i] = qi, int(k), flanges[a, i]
+        q_prev = qi
+
+    unreachable = tuple(
+        (vps[i].id, _reason([str(s.reason[i]) for s in sols], angles))
+        for i in range(n)
+        if angle_index[i] < 0
+    )
+    angle_rad = np.where(angle_index >= 0, np.asarray(angles)[np.maximum(angle_index, 0)], np.nan)
+    return Reach(
+        viewpoint_ids=np.array([v.id for v in vps], dtype=np.intp),
+        order=order,
+        angle_index=angle_index,
+        angle_rad=angle_rad,
+        q=q,
+        solution_index=sol_index,
+        flange=flange,
+        unreachable=unreachable,
+    )

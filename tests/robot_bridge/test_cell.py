@@ -1,0 +1,155 @@
+"""Inspection cell: camera frames, flange targets and reachability with and without a turntable."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.models import Viewpoint
+from services.robot_bridge.cell import (
+    HOME_Q,
+    Cell,
+    camera_pose,
+    flange_targets,
+    reachability,
+    rot_z,
+)
+from services.robot_bridge.kinematics import forward
+
+
+def vp(i: int, position, direction, up, order: int | None = None) -> Viewpoint:
+    return Viewpoint(
+        id=i,
+        position=position,
+        direction=direction,
+        up=up,
+        focus_distance=0.28,
+        region="test",
+        order=i if order is None else order,
+        planar_patch=0,
+        points=1,
+    )
+
+
+def test_camera_pose_is_orthonormal_with_z_along_direction():
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(20, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    up = np.cross(d, rng.normal(size=(20, 3)))
+    up /= np.linalg.norm(up, axis=1, keepdims=True)
+    p = rng.normal(size=(20, 3))
+    t = camera_pose(p, d, up)
+    r = t[:, :3, :3]
+    np.testing.assert_allclose(
+        np.swapaxes(r, 1, 2) @ r, np.broadcast_to(np.eye(3), r.shape), atol=1e-12
+    )
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
+    np.testing.assert_allclose(r[:, :, 2], d, atol=1e-12)
+    np.testing.assert_allclose(r[:, :, 1], -up, atol=1e-12)
+    np.testing.assert_allclose(t[:, :3, 3], p)
+    np.testing.assert_array_equal(t[:, 3], np.broadcast_to([0, 0, 0, 1], (20, 4)))
+
+
+def test_camera_pose_by_hand():
+    # looking down -z with image up = +x: y = -x, x = y × z = (-x) × (-z) = -y
+    t = camera_pose((1, 2, 3), (0, 0, -1), (1, 0, 0))
+    np.testing.assert_allclose(t[:3, :3], [[0, -1, 0], [-1, 0, 0], [0, 0, -1]], atol=1e-15)
+
+
+def test_camera_pose_rejects_up_parallel_to_direction():
+    with pytest.raises(ValueError, match="parallel"):
+        camera_pose((0, 0, 0), (0, 0, 1), (0, 0, 2))
+
+
+def test_flange_targets_compose_fixture_turntable_and_hand_eye():
+    cell = Cell()
+    v = [vp(0, (0.0, 0.1, 0.3), (0, 0, -1), (1, 0, 0))]
+    ang = 0.7
+    f = flange_targets(cell, v, ang)
+    cam = cell.fixture @ rot_z(ang) @ camera_pose((0.0, 0.1, 0.3), (0, 0, -1), (1, 0, 0))
+    np.testing.assert_allclose(f[0] @ cell.hand_eye, cam, atol=1e-15)
+    # default hand-eye: camera 0.10 m beyond the flange along the (shared) optical axis
+    np.testing.assert_allclose(cam[:3, 3] - f[0, :3, 3], 0.10 * cam[:3, 2], atol=1e-15)
+
+
+def test_viewpoint_in_front_of_robot_is_reachable_and_fk_matches():
+    cell = Cell()
+    v = [
+        vp(0, (0.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0)),
+        vp(1, (0.05, 0.0, 0.28), (0, 0, -1), (0, 1, 0)),
+    ]
+    reach = reachability(cell, v)
+    assert reach.unreachable == ()
+    np.testing.assert_array_equal(reach.angle_index, [0, 0])
+    assert cell.joint_limits.contains(reach.q).all()
+    for i, view in enumerate(v):
+        want = cell.fixture @ camera_pose(view.position, view.direction, view.up)
+        np.testing.assert_allclose(forward(reach.q[i]) @ cell.hand_eye, want, atol=1e-9)
+
+
+def test_first_solution_is_nearest_to_start():
+    cell = Cell()
+    v = [vp(0, (0.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0))]
+    home = reachability(cell, v)
+    other_start = np.array(HOME_Q) + np.array([0, 0, 0, 0, math.pi, 0])  # wrist flipped
+    flipped = reachability(cell, v, q_start=other_start)
+    assert home.solution_index[0] != flipped.solution_index[0]
+    assert np.linalg.norm(home.q[0] - HOME_Q) < np.linalg.norm(flipped.q[0] - HOME_Q)
+
+
+def test_viewpoint_three_metres_away_is_unreachable_with_reason():
+    v = [
+        vp(0, (0.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0)),
+        vp(7, (3.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0)),
+    ]
+    reach = reachability(Cell(), v)
+    np.testing.assert_array_equal(reach.reachable, [True, False])
+    assert reach.unreachable == ((7, "out of reach"),)
+    assert reach.angle_index[1] == -1 and reach.solution_index[1] == -1
+    assert np.isnan(reach.q[1]).all() and np.isnan(reach.angle_rad[1])
+    assert reach.n_reachable == 1
+
+
+def test_turntable_brings_far_side_viewpoint_into_reach():
+    fixture = np.eye(4)
+    fixture[:3, 3] = (0.6, 0.0, 0.05)
+    # camera on the part's +x side, looking back at it: at angle 0 it sits 0.85 m out along base x
+    far = [vp(0, (0.25, 0.0, 0.1), (-1, 0, 0), (0, 0, 1))]
+    assert not reachability(Cell(fixture=fixture), far).reachable[0]
+    cell = Cell.with_turntable(4, fixture=fixture)
+    reach = reachability(cell, far)
+    assert reach.angle_index[0] > 0
+    angle = cell.turntable_angles_rad[reach.angle_index[0]]
+    assert reach.angle_rad[0] == angle
+    want = fixture @ rot_z(angle) @ camera_pose(far[0].position, far[0].direction, far[0].up)
+    np.testing.assert_allclose(forward(reach.q[0]) @ cell.hand_eye, want, atol=1e-9)
+
+
+def test_unreachable_at_every_angle_reports_so():
+    cell = Cell.with_turntable(4)
+    reach = reachability(cell, [vp(3, (3.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0))])
+    assert reach.unreachable == ((3, "out of reach at every turntable angle"),)
+
+
+def test_chain_follows_visiting_order():
+    cell = Cell()
+
+    def up(deg: float) -> tuple[float, float, float]:
+        return (math.cos(math.radians(deg)), math.sin(math.radians(deg)), 0.0)
+
+    # Rolls chosen so that a's solution nearest home and nearest b lie on different branches.
+    a = vp(0, (0.0, 0.0, 0.3), (0, 0, -1), up(80), order=1)
+    b = vp(1, (0.05, 0.0, 0.3), (0, 0, -1), up(60), order=0)
+    reach = reachability(cell, [a, b])
+    # b is visited first, so it is chosen from the start configuration as if it were alone
+    np.testing.assert_allclose(reach.q[1], reachability(cell, [b]).q[0])
+    # a is chosen nearest b, not nearest the start
+    np.testing.assert_allclose(reach.q[0], reachability(cell, [a], q_start=reach.q[1]).q[0])
+    assert not np.allclose(reach.q[0], reachability(cell, [a]).q[0])
+
+
+def test_cell_rejects_non_rigid_transform():
+    with pytest.raises(ValueError, match="rigid"):
+        Cell(fixture=np.diag([2.0, 1.0, 1.0, 1.0]))
