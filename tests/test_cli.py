@@ -99,3 +99,21 @@ def test_plan_scene_and_export_scene_give_the_same_foxglove_file(tmp_path: Path)
             "foxglove.FrameTransform",
         }
     assert topics[0] == topics[1] == ["/frusta", "/part", "/segments", "/tf", "/viewpoints"]
+
+
+def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "p.json"
+    assert main(["plan", "cylinder", "--quiet", "--out", str(out), *FAST]) == 0
+    capsys.readouterr()
+    results = []
+    for stops in ("1", "8"):
+        assert main(["reach", str(out), "--turntable", stops, "--json"]) == 0
+        results.append(json.loads(capsys.readouterr().out))
+    views = len(Plan.model_validate_json(out.read_text()).viewpoints)
+    one, eight = results
+    assert one["viewpoints"] == eight["viewpoints"] == views
+    assert one["reachable"] + len(one["unreachable"]) == views
+    assert one["reachable"] < views  # the far side is out of reach without a turntable
+    assert eight["reachable"] == views and max(eight["turntable_stops_used"]) > 0
+    assert eight["cycle_time_s"] > eight["moves_s"] > 0
+    assert one["collisions_checked"] is False

@@ -213,6 +213,28 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
         if name == "result":
             cmd.add_argument("--out", type=Path, default=Path("plan.json"))
 
+    reach = sub.add_parser(
+        "reach",
+        help="which viewpoints of a plan a UR5e cell reaches, and "
+        "the cycle time (no collision checks yet)",
+    )
+    reach.add_argument("plan", type=Path)
+    reach.add_argument(
+        "--turntable",
+        type=int,
+        default=1,
+        help="turntable stops, evenly spaced (default: 1, no turntable)",
+    )
+    reach.add_argument(
+        "--fixture-mm",
+        type=float,
+        nargs=3,
+        default=(450.0, 0.0, 50.0),
+        metavar=("X", "Y", "Z"),
+        help="part origin in the robot base (mm)",
+    )
+    reach.add_argument("--json", action="store_true")
+
     audit = sub.add_parser("audit", help="read audit trails (MCAP files or folders)")
     audit_sub = audit.add_subparsers(dest="audit_command", required=True)
     tl = audit_sub.add_parser("timeline", help="a job's merged, time-ordered story")

@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         "cancel": _cancel,
         "dead-letters": _dead_letters,
         "audit": _audit,
+        "reach": _reach,
         "replay": _replay,
     }[args.command]
     try:
@@ -454,3 +455,38 @@ def _replay(args: argparse.Namespace) -> int:
         f"{len(result.differences)} differences: " + ("VERIFIED" if result.ok else "FAILED")
     )
     return 0 if result.ok else 1
+
+
+def _reach(args: argparse.Namespace) -> int:
+    """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle time."""
+    from services.robot_bridge.cell import HOME_Q, Cell, reachability
+    from services.robot_bridge.motion import cycle_time
+
+    plan = Plan.model_validate_json(args.plan.read_text())
+    fixture = np.eye(4)
+    fixture[:3, 3] = np.asarray(args.fixture_mm) * 1e-3  # mm at the edge, metres inside
+    cell = Cell.with_turntable(args.turntable, fixture=fixture)
+    reach = reachability(cell, plan)
+    ok = reach.reachable
+    cycle = cycle_time(reach.q[ok], np.argsort(np.argsort(reach.order[ok])), q_home=HOME_Q)
+    result = {
+        "viewpoints": len(plan.viewpoints),
+        "reachable": int(reach.n_reachable),
+        "unreachable": [{"viewpoint": int(v), "reason": r} for v, r in reach.unreachable],
+        "turntable_stops_used": sorted({int(a) for a in reach.angle_index[ok]}),
+        "cycle_time_s": round(float(cycle.total_s), 3),
+        "moves_s": round(float(cycle.moves_s), 3),
+        "collisions_checked": False,
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"{result['reachable']}/{result['viewpoints']} viewpoints reachable "
+            f"(turntable stops used: {result['turntable_stops_used']}); cycle time "
+            f"{result['cycle_time_s']:.1f} s, of which moves {result['moves_s']:.1f} s; "
+            f"collisions NOT checked"
+        )
+        for item in result["unreachable"]:
+            print(f"  viewpoint {item['viewpoint']}: {item['reason']}")
+    return 0
