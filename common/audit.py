@@ -12,6 +12,7 @@ are recorded once per file, then referred to by SHA-256. Chunks are flushed at l
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import itertools
 import json
@@ -89,7 +90,15 @@ def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[
         topic = f"vantage.{verb}" + (".reply" if reply else "")
     if model is None:
         return topic, "Bytes", {"title": "Bytes"}
-    return topic, model.__name__, model.model_json_schema()
+    if verb == "complete" and not payload.startswith(b'{"v":1,"task"'):
+        model = wire.Ack  # a complete without "next" is answered with an Ack
+    return topic, model.__name__, _schema(model)
+
+
+@functools.cache
+def _schema(model: type[wire.Message]) -> dict[str, Any]:
+    """A model's JSON Schema, computed once (it is asked for on every recorded message)."""
+    return model.model_json_schema()
 
 
 def _software_version() -> str:
@@ -174,7 +183,7 @@ class AuditRecorder:
         self._writer.add_metadata("vantage", {**self._meta, "file_index": str(len(self.paths) - 1)})
         self._opened = time.monotonic()
         self._schemas: dict[str, int] = {}
-        self._channels: dict[tuple[str, str], int] = {}
+        self._channels: dict[tuple[str, str, str], int] = {}
         self._blobs: set[str] = set()
         self._pending = 0
 
@@ -240,7 +249,7 @@ class AuditRecorder:
             self._schemas[schema_name] = self._writer.register_schema(
                 name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
             )
-        ident = (topic, direction)
+        ident = (topic, direction, schema_name)  # e.g. a complete is answered two ways
         if ident not in self._channels:
             self._channels[ident] = self._writer.register_channel(
                 topic=topic,

@@ -69,7 +69,9 @@ class SubmitRequest(Message):
     idempotency_key: Annotated[str, Field(min_length=1, max_length=200)] | None = None
     part_name: Annotated[str, Field(min_length=1, max_length=200)]
     #: The mesh file's base name; its extension gives the format (.stl, .obj, .ply).
-    file_name: Annotated[str, Field(pattern=r"^[^/\\]+\.(stl|obj|ply|STL|OBJ|PLY)$")]
+    file_name: Annotated[
+        str, Field(max_length=200, pattern=r"^[^/\\\x00]+\.(stl|obj|ply|STL|OBJ|PLY)$")
+    ]
     mesh_base64: Annotated[str, Field(min_length=1)]
     units: Literal["mm", "cm", "m", "in"]
     camera: CameraModel

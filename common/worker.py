@@ -107,6 +107,7 @@ class Worker:
         self.worker_id = f"{config.worker_id}.{os.getpid()}"
         self.keys = bus.keys
         self._stopping = threading.Event()
+        self._done = threading.Event()  # the main loop is over: heartbeats may stop
         self._cache = _BlobCache(config.cache_bytes)
         self._held: dict[str, float] = {}  # lease id -> heartbeat interval (s)
         self._held_lock = threading.Lock()
@@ -143,6 +144,7 @@ class Worker:
             if task is not None:
                 task = self._run_one(task)  # the next task, when the complete brought one
         self._stopping.set()
+        self._done.set()
         beat.join()
 
     def _run_one(self, task: TaskLease) -> TaskLease | None:
@@ -228,16 +230,20 @@ class Worker:
         return self.bus.request(self.keys.blob_put, data, BlobPutReply, timeout_s=30.0).sha256
 
     def _heartbeat_loop(self) -> None:
-        while not (self._stopping.is_set() and not self._held):
+        # runs until the main loop is over, so a task leased while draining still heartbeats
+        while not self._done.is_set():
             with self._held_lock:
                 held = dict(self._held)
             if held:
-                self.bus.put(
-                    self.keys.heartbeat(self.worker_id),
-                    Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)).to_bytes(),
-                )
+                try:
+                    self.bus.put(
+                        self.keys.heartbeat(self.worker_id),
+                        Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)).to_bytes(),
+                    )
+                except Exception:  # a failed beat must not end the beating; the TTL has slack
+                    log.exception("heartbeat failed")
             # beat as often as the tightest lease needs; idle, just watch for new leases
-            time.sleep(min(held.values(), default=0.05))
+            self._done.wait(min(held.values(), default=0.05))
 
 
 def run_worker(config: WorkerConfig, compute: Compute) -> int:

@@ -161,14 +161,22 @@ class LocalCluster:
         self.stop()
 
     def start(self) -> None:
-        """Start the router, wait until it listens, then everything else."""
-        self._spawn(self.children["router"])
-        _wait_for_port(self.spec.port, timeout_s=20.0)
-        for child in self.children.values():
-            if child.process is None:
-                self._spawn(child)
-        self._supervisor.start()
-        self._wait_for_dispatcher(timeout_s=60.0)
+        """Start the router, wait until it listens, then everything else.
+
+        If starting fails or is interrupted (Ctrl-C), what was started is stopped again: the
+        children run in their own sessions, so nothing else would stop them.
+        """
+        try:
+            self._spawn(self.children["router"])
+            _wait_for_port(self.spec.port, timeout_s=20.0)
+            for child in self.children.values():
+                if child.process is None:
+                    self._spawn(child)
+            self._supervisor.start()
+            self._wait_for_dispatcher(timeout_s=60.0)
+        except BaseException:
+            self.stop()
+            raise
 
     def _wait_for_dispatcher(self, timeout_s: float) -> None:
         """Return once the dispatcher answers queries (a status query for no job)."""
@@ -215,13 +223,20 @@ class LocalCluster:
 
     def _spawn(self, child: _Child) -> None:
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        out = subprocess.DEVNULL
-        if self.spec.log_dir is not None:
-            self.spec.log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self.spec.log_dir / f"{child.name}.log", "ab")  # noqa: SIM115
-        child.process = subprocess.Popen(
-            child.argv, env=env, stdout=out, stderr=out, start_new_session=True
-        )
+        if self.spec.log_dir is None:
+            child.process = subprocess.Popen(
+                child.argv,
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+            return
+        self.spec.log_dir.mkdir(parents=True, exist_ok=True)
+        with open(self.spec.log_dir / f"{child.name}.log", "ab") as out:  # the child keeps its copy
+            child.process = subprocess.Popen(
+                child.argv, env=env, stdout=out, stderr=out, start_new_session=True
+            )
 
     def _supervise(self) -> None:
         while not self._stopping.wait(0.2):

@@ -293,7 +293,8 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     from vantage.parts import load_source, part_source
     from vantage.pipeline import PlanRun, sample_stage
 
-    mesh = load_source(part_source(part, units))
+    # a part planned with --repair has the repairs noted in the plan: reload it the same way
+    mesh = load_source(part_source(part, units), repair=bool(plan.part.repairs))
     sample = sample_stage(mesh, plan.camera, plan.settings)
     positions = np.array([v.position for v in plan.viewpoints])
     directions = np.array([v.direction for v in plan.viewpoints])

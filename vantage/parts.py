@@ -143,7 +143,15 @@ def load_source(source: PartSource, *, repair: bool = False) -> InspectionMesh:
 
     with tempfile.TemporaryDirectory(prefix="vantage-") as folder:
         path = Path(folder) / Path(source.file_name).name
-        path.write_bytes(source.data)
+        try:
+            path.write_bytes(source.data)
+        except (OSError, ValueError) as exc:  # e.g. a name the file system refuses
+            raise MeshLoadError(
+                source.file_name,
+                "unreadable",
+                f"cannot store the mesh under this name ({exc})",
+                "give the file a plain name such as part.stl",
+            ) from exc
         try:
             return load_mesh(path, source.units, name=source.name, repair=repair)
         except MeshError as exc:  # name the user's file, not the temporary copy

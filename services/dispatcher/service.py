@@ -185,13 +185,17 @@ class Dispatcher:
         except WireError as exc:
             reply(query, exc.reply)
             return
-        with self._lock:
-            task = self._try_lease(request)
-            if task is not None or request.wait_ms == 0:
-                reply(query, LeaseReply(task=task))
-                return
-            deadline = time.time_ns() + request.wait_ms * 1_000_000
-            self._waiters.append(_Waiter(query, request, deadline))
+        try:
+            with self._lock:
+                task = self._try_lease(request)
+                if task is not None or request.wait_ms == 0:
+                    reply(query, LeaseReply(task=task))
+                    return
+                deadline = time.time_ns() + request.wait_ms * 1_000_000
+                self._waiters.append(_Waiter(query, request, deadline))
+        except Exception as exc:  # answer rather than leave the worker waiting for nothing
+            log.exception("lease for %s failed", request.worker_id)
+            reply(query, ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}"))
 
     def _try_lease(self, request: LeaseRequest) -> TaskLease | None:
         row = self.store.lease(request.stages, request.worker_id, self._ttl_ns, time.time_ns())
@@ -227,16 +231,19 @@ class Dispatcher:
         with self._lock:
             now = time.time_ns()
             keep: deque[_Waiter] = deque()
-            while self._waiters:
-                waiter = self._waiters.popleft()
-                task = self._try_lease(waiter.request)
-                if task is not None:
-                    reply(waiter.query, LeaseReply(task=task))
-                elif waiter.deadline_ns <= now:
-                    reply(waiter.query, LeaseReply())
-                else:
-                    keep.append(waiter)
-            self._waiters = keep
+            try:
+                while self._waiters:
+                    waiter = self._waiters.popleft()
+                    task = self._try_lease(waiter.request)
+                    if task is not None:
+                        reply(waiter.query, LeaseReply(task=task))
+                    elif waiter.deadline_ns <= now:
+                        reply(waiter.query, LeaseReply())
+                    else:
+                        keep.append(waiter)
+            finally:  # an error part way must not lose the polls still parked
+                keep.extend(self._waiters)
+                self._waiters = keep
 
     def _heartbeat(self, key: str, payload: bytes) -> None:
         try:
@@ -244,13 +251,23 @@ class Dispatcher:
         except WireError as exc:
             log.warning("ignored heartbeat on %s: %s", key, exc)
             return
-        self.store.heartbeat(beat.lease_ids, self._ttl_ns, time.time_ns())
+        try:
+            self.store.heartbeat(beat.lease_ids, self._ttl_ns, time.time_ns())
+        except Exception:  # a missed beat is survivable; a dead subscriber is not
+            log.exception("heartbeat of %s failed", beat.worker_id)
 
     def _worker_gone(self, token: str) -> None:
         """A worker's liveliness token dropped (it died): requeue its tasks at once, rather
         than after the lease TTL. A frozen worker keeps its token; the TTL catches it."""
         worker = token.rsplit("/", 1)[-1]
-        self._publish(self.store.release_worker(worker, time.time_ns()))
+        try:
+            with self._lock:  # its parked long poll must not be handed the next task
+                for waiter in [w for w in self._waiters if w.request.worker_id == worker]:
+                    self._waiters.remove(waiter)
+                    reply(waiter.query, LeaseReply())
+            self._publish(self.store.release_worker(worker, time.time_ns()))
+        except Exception:  # keep serving; the lease TTL still takes the tasks back
+            log.exception("releasing departed worker %s failed", worker)
 
     def _complete(self, request: CompleteRequest) -> Message:
         outputs = dict(request.outputs)
@@ -341,7 +358,12 @@ class Dispatcher:
 
     def _blob_get(self, query: Any) -> None:
         sha = str(query.key_expr).rsplit("/", 1)[-1]
-        data = self.store.get_blob(sha)
+        try:
+            data = self.store.get_blob(sha)
+        except Exception as exc:
+            log.exception("blob %s failed", sha)
+            reply(query, ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}"))
+            return
         reply(
             query,
             data if data is not None else ErrorReply(error="not_found", message=f"no blob {sha}"),

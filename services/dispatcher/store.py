@@ -344,10 +344,25 @@ class Store:
             row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
             if row is None or row["state"] != "dead":
                 return Outcome(False, f"task {task_id!r} is not in the dead letters")
+            failed = db.execute(
+                "SELECT id FROM tasks WHERE job_id = ? AND state = 'failed'", (row["job_id"],)
+            ).fetchone()
+            if failed is not None:
+                return Outcome(
+                    False,
+                    f"job {row['job_id']} failed for good at {failed['id']} "
+                    f"(not retryable): redriving {task_id} cannot finish it",
+                )
             db.execute(
                 "UPDATE tasks SET state = 'pending', attempts = 0, not_before_ns = 0,"
                 " error = NULL WHERE id = ?",
                 (task_id,),
+            )
+            # the siblings the failure cancelled run again too, or the job's join never comes
+            db.execute(
+                "UPDATE tasks SET state = 'pending', not_before_ns = 0 WHERE job_id = ?"
+                " AND state = 'cancelled'",
+                (row["job_id"],),
             )
             db.execute(
                 "UPDATE jobs SET state = 'running', error = NULL, updated_ns = ? WHERE id = ?",
@@ -412,6 +427,13 @@ class Store:
         *,
         backoff: bool = True,
     ) -> None:
+        job_state = db.execute("SELECT state FROM jobs WHERE id = ?", (row["job_id"],)).fetchone()
+        if job_state is not None and job_state["state"] != "running":
+            # its job already ended (failed or cancelled): never run it again
+            db.execute(
+                "UPDATE tasks SET state = 'cancelled', lease_id = NULL WHERE id = ?", (row["id"],)
+            )
+            return
         if row["attempts"] >= self.policy.max_attempts:
             db.execute(
                 "UPDATE tasks SET state = 'dead', lease_id = NULL, error = ? WHERE id = ?",
