@@ -142,6 +142,7 @@ class Client:
                 pass
         else:
             raise TimeoutError(f"job {job_id} still running after {timeout_s:.0f} s")
+        self._follow_events().pop(job_id, None)  # its story is over: free its buffer
         if status.state != "done":
             raise JobFailedError(status)
         return status
