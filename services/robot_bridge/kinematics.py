@@ -59,7 +59,8 @@ Singularities:
   pose is out of reach.
 * *Elbow* (sin q3 = 0, arm stretched or folded): the two elbow branches merge.
 
-Self-collision and the workcell are not checked here.
+Self-collision and the workcell are not checked here (see :mod:`.collision`); :func:`link_frames`
+gives the intermediate DH frames that the collision model hangs the links on.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ __all__ = [
     "JointLimits",
     "forward",
     "inverse",
+    "link_frames",
     "nearest_solution",
 ]
 
@@ -351,6 +353,51 @@ def forward(q: ArrayLike) -> FloatArray:
     t[..., 2, 3] += _D1
     t[..., 3, 3] = 1.0
     return t
+
+
+def link_frames(q: ArrayLike) -> FloatArray:
+    """Base-to-frame transforms of all seven DH frames, base (0) to flange (6).
+
+    Frame ``i`` is the product ``T_1 · … · T_i`` of the DH table: its origin sits on the axis of
+    joint ``i + 1`` (its z axis) for ``i < 6``. Frame 0 is the base (identity) and frame 6 the
+    flange, equal to :func:`forward`.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 6)
+        Joint angles (rad), any leading batch shape.
+
+    Returns
+    -------
+    ndarray, shape (..., 7, 4, 4)
+        Homogeneous transforms in the base frame; translation in metres.
+
+    Raises
+    ------
+    ValueError
+        If the last axis of ``q`` is not of length 6.
+
+    Examples
+    --------
+    >>> link_frames([0, 0, 0, 0, 0, 0])[:, :3, 3].round(4)[[1, 2, 3]]
+    array([[ 0.    ,  0.    ,  0.1625],
+           [-0.425 ,  0.    ,  0.1625],
+           [-0.8172,  0.    ,  0.1625]])
+    """
+    q = _check_joints(q, "q")
+    c, s = np.cos(q), np.sin(q)
+    ca, sa = np.cos(DH_ALPHA), np.sin(DH_ALPHA)
+    # Each joint's DH matrix Rz(q)·Tz(d)·Tx(a)·Rx(α), built for the whole batch at once.
+    t = np.zeros((*q.shape, 4, 4))
+    t[..., 0, 0], t[..., 0, 1], t[..., 0, 2], t[..., 0, 3] = c, -s * ca, s * sa, DH_A * c
+    t[..., 1, 0], t[..., 1, 1], t[..., 1, 2], t[..., 1, 3] = s, c * ca, -c * sa, DH_A * s
+    t[..., 2, 1], t[..., 2, 2], t[..., 2, 3] = sa, ca, DH_D
+    t[..., 3, 3] = 1.0
+    frames = np.empty((*q.shape[:-1], 7, 4, 4))
+    frames[..., 0, :, :] = np.eye(4)
+    for i in range(6):  # over the chain, not the batch
+        frames[..., i + 1, :, :] = frames[..., i, :, :] @ t[..., i, :, :]
+    return frames
 
 
 # --------------------------------------------------------------------------------------------
