@@ -11,8 +11,9 @@ Frames (all homogeneous 4×4 transforms, metres and radians):
 
 :func:`reachability` answers, for every viewpoint of a plan, whether the arm can put the camera
 there, at which turntable angle, and with which joint vector. It checks kinematic reach and joint
-limits only: **no collision checking** (arm with part, fixture, turntable, camera cable or
-itself) is done, so a reachable viewpoint may still be unusable.
+limits, and, given a :class:`~.collision.CollisionScene`, collisions of the arm and camera with
+the part, its fixture, the table and the arm itself at the viewpoint (not along the moves between
+viewpoints: see :meth:`~.collision.CollisionScene.check_path`). The camera cable is not modelled.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,6 +33,9 @@ from services.robot_bridge.kinematics import (
     inverse,
     nearest_solution,
 )
+
+if TYPE_CHECKING:
+    from services.robot_bridge.collision import CollisionScene
 
 __all__ = [
     "HOME_Q",
@@ -232,7 +237,16 @@ class Reach:
     flange : ndarray, shape (v, 4, 4)
         Base → flange target at the chosen angle; NaN if unreachable.
     unreachable : tuple of (int, str)
-        ``(viewpoint id, reason)`` of every viewpoint no turntable angle reaches.
+        ``(viewpoint id, reason)`` of every viewpoint no turntable angle reaches, e.g.
+        ``"out of reach"`` or ``"collision: camera–table at every turntable angle"``.
+    surface_share : ndarray, shape (v,)
+        Each viewpoint's share of the planning sample (``Viewpoint.points`` over
+        ``plan.metrics.sample_points``; over the viewpoints' total when given bare viewpoints):
+        the share of the surface it images.
+    clearance_m : ndarray, shape (v,)
+        Collision clearance (m) of the chosen configuration; NaN if unreachable or not checked.
+    collisions_checked : bool
+        Whether a collision scene was used.
     """
 
     viewpoint_ids: NDArray[np.intp]
@@ -243,6 +257,14 @@ class Reach:
     solution_index: NDArray[np.intp]
     flange: FloatArray
     unreachable: tuple[tuple[int, str], ...]
+    surface_share: FloatArray
+    clearance_m: FloatArray
+    collisions_checked: bool
+
+    @property
+    def unreachable_share(self) -> float:
+        """Share of the surface (planning sample) whose viewpoints are unreachable."""
+        return float(self.surface_share[~self.reachable].sum())
 
     @property
     def reachable(self) -> NDArray[np.bool_]:
@@ -256,7 +278,7 @@ class Reach:
 
 
 def _take(sol: IKSolutions, i: int) -> IKSolutions:
-    """The solutions of pose ``i`` of a batch of shape (v,)."""
+    """The solutions of entry ``i`` along the first batch axis."""
     return IKSolutions(
         q=sol.q[i],
         valid=sol.valid[i],
@@ -269,23 +291,41 @@ def _take(sol: IKSolutions, i: int) -> IKSolutions:
 
 
 def _reason(reasons: Sequence[str], angles: Sequence[float]) -> str:
+    """One line for a viewpoint no angle reaches: each reason with the angles it holds at."""
     if len(set(reasons)) == 1:
         return reasons[0] if len(reasons) == 1 else f"{reasons[0]} at every turntable angle"
-    return "; ".join(f"{math.degrees(a):.1f}°: {r}" for a, r in zip(angles, reasons, strict=True))
+    at: dict[str, list[str]] = {}
+    for a, r in zip(angles, reasons, strict=True):
+        at.setdefault(r, []).append(f"{math.degrees(a):.0f}°")
+    return "; ".join(f"{r} at {', '.join(where)}" for r, where in at.items())
+
+
+def _surface_share(plan: Plan | Sequence[Viewpoint], vps: Sequence[Viewpoint]) -> FloatArray:
+    points = np.array([v.points for v in vps], dtype=float)
+    total = plan.metrics.sample_points if isinstance(plan, Plan) else points.sum()
+    return points / total if total > 0 else np.zeros(len(vps))
 
 
 def reachability(
-    cell: Cell, plan: Plan | Sequence[Viewpoint], q_start: ArrayLike | None = None
+    cell: Cell,
+    plan: Plan | Sequence[Viewpoint],
+    q_start: ArrayLike | None = None,
+    *,
+    collisions: CollisionScene | None = None,
 ) -> Reach:
     """Turntable angle and joint vector that reach every viewpoint of a plan.
 
-    Per viewpoint the first turntable angle (in ``cell.turntable_angles_rad`` order) at which
-    some IK solution lies within the joint limits is used. Viewpoints are then taken in visiting
-    order (``Viewpoint.order``), and each gets the solution at its angle nearest (joint-space,
-    2π equivalents considered) the previous reached viewpoint's joints, starting from
-    ``q_start``. Unreachable viewpoints are skipped in that chain.
+    A solution is *feasible* when it reaches the pose within the joint limits and, given
+    ``collisions``, its configuration is collision-free at that turntable angle. Per viewpoint
+    the first turntable angle (in ``cell.turntable_angles_rad`` order) with a feasible solution
+    is used. Viewpoints are then taken in visiting order (``Viewpoint.order``), and each gets the
+    feasible solution at its angle nearest (joint-space, 2π equivalents considered) the previous
+    reached viewpoint's joints, starting from ``q_start``. Unreachable viewpoints are skipped in
+    that chain and reported with their reason and share of the surface.
 
-    Kinematic reach and joint limits only: no collision checking of any kind.
+    Collisions are checked at the viewpoints only, not along the moves between them. The IK of
+    all viewpoints at all angles, and then the collision check of all their valid solutions,
+    each run as one batch.
 
     Parameters
     ----------
@@ -293,6 +333,8 @@ def reachability(
     plan : Plan or sequence of Viewpoint
     q_start : array_like, shape (6,), optional
         Joints before the first viewpoint (rad); default :data:`HOME_Q`.
+    collisions : CollisionScene, optional
+        The scene to check; default none: kinematic reach and joint limits only.
 
     Returns
     -------
@@ -307,27 +349,56 @@ def reachability(
     cams = _camera_poses(vps)
     hand_eye_inv = _rigid_inverse(cell.hand_eye)
 
-    # IK of all viewpoints at every angle: (A, v, 4, 4) → batch (A, v), vectorised per angle.
+    # IK of all viewpoints at every angle: (A, v, 4, 4) → batch (A, v, 8).
     flanges = cell.fixture @ rot_z(np.asarray(angles))[:, None] @ cams @ hand_eye_inv
-    sols = [inverse(flanges[a], cell.joint_limits) for a in range(len(angles))]
-    ok = np.stack([s.any_valid for s in sols]) if n else np.zeros((len(angles), 0), bool)
+    sols = inverse(flanges, cell.joint_limits)
+    reasons = sols.reason.astype(object)  # (A, v)
+    feasible = sols.valid
+    clearance = np.full(sols.valid.shape, np.nan)
+    if collisions is not None:
+        # One batch over every valid solution at every angle (collisions ignore 2π turns).
+        where = np.nonzero(sols.valid)
+        angle_of = np.asarray(angles)[where[0]]
+        hit = collisions.check(sols.q[where], angle_of)
+        clearance[where] = hit.clearance_m
+        feasible = sols.valid.copy()
+        feasible[where] = ~hit.colliding
+        pair = np.full(sols.valid.shape, "", dtype=hit.pair.dtype)
+        pair[where] = hit.pair
+        # Blocked: reachable but every valid solution collides; name the least-bad one's pair.
+        blocked = sols.any_valid & ~feasible.any(axis=-1)
+        least_bad = np.argmax(np.where(sols.valid, clearance, -np.inf), axis=-1)
+        worst_pair = np.take_along_axis(pair, least_bad[..., None], -1)[..., 0]
+        reasons[blocked] = np.char.add("collision: ", worst_pair[blocked].astype(str))
+    free = IKSolutions(
+        q=sols.q,
+        valid=feasible,
+        reachable=sols.reachable,
+        reason=sols.reason,
+        wrist_singular=sols.wrist_singular,
+        shoulder_singular=sols.shoulder_singular,
+        joint_limits=sols.joint_limits,
+    )
+    ok = feasible.any(axis=-1)  # (A, v)
     angle_index = np.where(ok.any(axis=0), np.argmax(ok, axis=0), -1).astype(np.intp)
 
     q = np.full((n, 6), np.nan)
     sol_index = np.full(n, -1, dtype=np.intp)
     flange = np.full((n, 4, 4), np.nan)
+    chosen_clearance = np.full(n, np.nan)
     order = np.array([v.order for v in vps], dtype=np.intp)
     for i in np.argsort(order, kind="stable"):
         a = angle_index[i]
         if a < 0:
             continue
-        qi, k, good = nearest_solution(_take(sols[a], i), q_prev)
-        assert bool(good)  # any_valid implies a solution within the limits
+        qi, k, good = nearest_solution(_take(_take(free, a), i), q_prev)
+        assert bool(good)  # a feasible solution is valid, hence within the limits
         q[i], sol_index[i], flange[i] = qi, int(k), flanges[a, i]
+        chosen_clearance[i] = clearance[a, i, int(k)]
         q_prev = qi
 
     unreachable = tuple(
-        (vps[i].id, _reason([str(s.reason[i]) for s in sols], angles))
+        (vps[i].id, _reason([str(r) for r in reasons[:, i]], angles))
         for i in range(n)
         if angle_index[i] < 0
     )
@@ -341,4 +412,7 @@ def reachability(
         solution_index=sol_index,
         flange=flange,
         unreachable=unreachable,
+        surface_share=_surface_share(plan, vps),
+        clearance_m=chosen_clearance,
+        collisions_checked=collisions is not None,
     )

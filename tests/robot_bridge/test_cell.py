@@ -153,3 +153,69 @@ def test_chain_follows_visiting_order():
 def test_cell_rejects_non_rigid_transform():
     with pytest.raises(ValueError, match="rigid"):
         Cell(fixture=np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+# --------------------------------------------------------------------------------------------
+# with collision checking, on the paper's hollow cylinder
+
+
+@pytest.fixture(scope="module")
+def cylinder_plan():
+    """The hollow cylinder planned at reduced density (40 points per FOV), and its mesh."""
+    from common.camera import CameraModel
+    from common.models import PlanSettings
+    from vantage.pipeline import plan_part
+    from vantage.shapes import hollow_cylinder
+
+    mesh = hollow_cylinder()
+    settings = PlanSettings(points_per_fov=40, verify_points_per_mm2=4)
+    return plan_part(mesh, CameraModel.preset("paper"), settings).plan, mesh
+
+
+def test_views_from_under_the_part_are_blocked_by_table_or_fixture(cylinder_plan):
+    from services.robot_bridge.collision import CollisionScene
+
+    plan, mesh = cylinder_plan
+    cell = Cell.with_turntable(8)
+    free = reachability(cell, plan)
+    checked = reachability(cell, plan, collisions=CollisionScene.for_cell(cell, mesh))
+    assert free.n_reachable == len(plan.viewpoints) and not free.collisions_checked
+    assert checked.collisions_checked
+    assert 0 < checked.n_reachable < free.n_reachable
+
+    under = np.array([v.position[2] < -0.1 for v in plan.viewpoints])  # camera below the part
+    assert under.sum() > 10
+    assert not checked.reachable[under].any()
+    reasons = dict(checked.unreachable)
+    for v in np.asarray(plan.viewpoints, dtype=object)[under]:
+        clauses = reasons[v.id].split("; ")
+        blocked = [c for c in clauses if c.startswith("collision: ")]
+        assert blocked, reasons[v.id]
+        assert all(("–table" in c or "–fixture" in c) for c in blocked), reasons[v.id]
+    # every unreachable viewpoint is listed with its share of the surface
+    assert {i for i, _ in checked.unreachable} == set(checked.viewpoint_ids[~checked.reachable])
+    points = np.array([v.points for v in plan.viewpoints])
+    assert checked.unreachable_share == pytest.approx(
+        points[~checked.reachable].sum() / plan.metrics.sample_points
+    )
+    assert free.unreachable_share == 0.0
+
+
+def test_chosen_configurations_are_collision_free_and_nearest(cylinder_plan):
+    from services.robot_bridge.collision import CollisionScene
+
+    plan, mesh = cylinder_plan
+    cell = Cell.with_turntable(8)
+    scene = CollisionScene.for_cell(cell, mesh)
+    reach = reachability(cell, plan, collisions=scene)
+    ok = reach.reachable
+    again = scene.check(reach.q[ok], reach.angle_rad[ok])
+    assert not again.colliding.any()
+    np.testing.assert_allclose(again.clearance_m, reach.clearance_m[ok])
+    assert np.isnan(reach.clearance_m[~ok]).all()
+    # one turntable stop: fewer viewpoints, and the far side reasons say out of reach
+    one = reachability(Cell(), plan, collisions=CollisionScene.for_cell(Cell(), mesh))
+    assert one.n_reachable < reach.n_reachable
+    reasons = {r for _, r in one.unreachable}
+    assert "out of reach" in reasons
+    assert any(r.startswith("collision: ") for r in reasons)
