@@ -10,6 +10,12 @@ For one joint covering distance ``d``:
 * ``d ≥ v²/a`` (trapezoid): ``t = d/v + v/a``
 * ``d < v²/a`` (triangle): ``t = 2·√(d/a)``
 
+The turntable is one more joint (:class:`Turntable`): a move between viewpoints at different
+turntable angles also turns it, the shorter way round (a continuous turntable, no cable limit),
+on its own trapezoid, and then waits ``settle_s`` for the part to stop rocking. By default it
+turns *serially* (arm, then turntable: the safe choice, the arm never moves near a turning
+part); ``mode="parallel"`` overlaps the two and the leg takes the longer of them.
+
 Times are estimates from nominal limits, not the controller's trajectory: jerk limits, blends
 and the payload-dependent accelerations a UR applies are not modelled.
 """
@@ -18,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,8 +35,10 @@ __all__ = [
     "SETTLE_S",
     "V_MAX",
     "CycleTime",
+    "Turntable",
     "cycle_time",
     "joint_move_time",
+    "leg_time",
     "move_time",
 ]
 
@@ -99,6 +108,75 @@ def move_time(
 
 
 @dataclass(frozen=True)
+class Turntable:
+    """Motion limits of the turntable, and how its moves combine with the arm's.
+
+    Attributes
+    ----------
+    v_max : float
+        Speed limit (rad/s). Default 1 rad/s, an assumed value for a small servo rotary table.
+    a_max : float
+        Acceleration (rad/s²). Default 2 rad/s², assumed likewise.
+    settle_s : float
+        Wait (s) after a turn before the arm may image the part. Default 0.3 s.
+    mode : {"serial", "parallel"}
+        ``"serial"`` (default): the turn follows the arm's move. ``"parallel"``: they overlap.
+    """
+
+    v_max: float = 1.0
+    a_max: float = 2.0
+    settle_s: float = 0.3
+    mode: Literal["serial", "parallel"] = "serial"
+
+    def __post_init__(self) -> None:
+        if not (self.v_max > 0 and self.a_max > 0 and self.settle_s >= 0):
+            raise ValueError("Turntable needs v_max > 0, a_max > 0 and settle_s >= 0")
+        if self.mode not in ("serial", "parallel"):
+            raise ValueError(f"Turntable.mode must be 'serial' or 'parallel', got {self.mode!r}")
+
+    def turn_time(self, angle_from: ArrayLike, angle_to: ArrayLike) -> FloatArray:
+        """Time (s) to turn between angles (rad) the shorter way and settle; 0 if no turn."""
+        d = np.asarray(angle_to, dtype=float) - np.asarray(angle_from, dtype=float)
+        d = np.abs(np.mod(d + math.pi, 2 * math.pi) - math.pi)
+        moving = d > 1e-9
+        return np.where(moving, joint_move_time(d, self.v_max, self.a_max) + self.settle_s, 0.0)
+
+
+def leg_time(
+    q_from: ArrayLike,
+    q_to: ArrayLike,
+    angle_from: ArrayLike,
+    angle_to: ArrayLike,
+    *,
+    v_max: ArrayLike = V_MAX,
+    a_max: ArrayLike = A_MAX,
+    turntable: Turntable | None = None,
+) -> FloatArray:
+    """Time (s) of moves between stops: arm move and turntable turn, element-wise.
+
+    Parameters
+    ----------
+    q_from, q_to : array_like, shape (..., 6)
+        Joint vectors (rad), broadcast together.
+    angle_from, angle_to : array_like, shape (...)
+        Turntable angles (rad) at the two stops.
+    v_max, a_max : float or array_like, shape (6,)
+        Arm joint limits.
+    turntable : Turntable, optional
+        Default :class:`Turntable` ().
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Arm plus turn (serial) or the longer of the two (parallel).
+    """
+    tt = Turntable() if turntable is None else turntable
+    arm = np.asarray(move_time(q_from, q_to, v_max, a_max))
+    turn = tt.turn_time(angle_from, angle_to)
+    return arm + turn if tt.mode == "serial" else np.maximum(arm, turn)
+
+
+@dataclass(frozen=True)
 class CycleTime:
     """Time of one inspection cycle.
 
@@ -114,6 +192,9 @@ class CycleTime:
         Each move in visiting sequence (home → first and last → home included if ``q_home``).
     visit : tuple of int
         Rows of ``qs`` in the order visited.
+    turntable_s : float
+        Sum of the turntable's turn-and-settle times; in ``moves_s`` when serial. 0 without
+        turntable angles.
     """
 
     total_s: float
@@ -121,6 +202,7 @@ class CycleTime:
     settle_and_capture_s: float
     move_times_s: tuple[float, ...]
     visit: tuple[int, ...]
+    turntable_s: float = 0.0
 
 
 def cycle_time(
@@ -132,6 +214,9 @@ def cycle_time(
     settle_s: float = SETTLE_S,
     capture_s: float = CAPTURE_S,
     q_home: ArrayLike | None = None,
+    turntable_rad: ArrayLike | None = None,
+    turntable: Turntable | None = None,
+    turntable_home_rad: float = 0.0,
 ) -> CycleTime:
     """Time to visit joint configurations in order, stopping to settle and capture at each.
 
@@ -147,7 +232,14 @@ def cycle_time(
     settle_s, capture_s : float
         Non-negative time (s) spent at each stop settling and capturing.
     q_home : array_like, shape (6,), optional
-        If given, the cycle starts and ends here (no stop at home).
+        If given, the cycle starts and ends here (no stop at home), the turntable at
+        ``turntable_home_rad``.
+    turntable_rad : array_like, shape (v,), optional
+        Turntable angle (rad) of each row; default none: the turntable never turns.
+    turntable : Turntable, optional
+        Its limits and mode; default :class:`Turntable` ().
+    turntable_home_rad : float
+        Its angle at home (rad). Default 0.
 
     Returns
     -------
@@ -170,15 +262,25 @@ def cycle_time(
         raise ValueError("qs must be finite (drop unreachable viewpoints first)")
     if settle_s < 0 or capture_s < 0:
         raise ValueError("settle_s and capture_s must be non-negative")
+    angles = np.zeros(q.shape[0]) if turntable_rad is None else np.asarray(turntable_rad, float)
+    if angles.shape != (q.shape[0],) or not np.all(np.isfinite(angles)):
+        raise ValueError(f"turntable_rad must be {q.shape[0]} finite angles, got {angles!r}")
     visit = np.argsort(rank, kind="stable")
-    path = q[visit]
+    path, turns = q[visit], angles[visit]
     if q_home is not None:
         home = np.asarray(q_home, dtype=float).reshape(1, 6)
         path = np.concatenate([home, path, home])
+        turns = np.concatenate([[turntable_home_rad], turns, [turntable_home_rad]])
+    tt = Turntable() if turntable is None else turntable
     if len(path) >= 2:
-        moves = np.atleast_1d(move_time(path[:-1], path[1:], v_max, a_max))
+        moves = np.atleast_1d(
+            leg_time(
+                path[:-1], path[1:], turns[:-1], turns[1:], v_max=v_max, a_max=a_max, turntable=tt
+            )
+        )
+        turn_s = float(tt.turn_time(turns[:-1], turns[1:]).sum())
     else:
-        moves = np.zeros(0)
+        moves, turn_s = np.zeros(0), 0.0
     moves_s = float(moves.sum())
     stops_s = q.shape[0] * (settle_s + capture_s)
     return CycleTime(
@@ -187,4 +289,5 @@ def cycle_time(
         settle_and_capture_s=stops_s,
         move_times_s=tuple(float(t) for t in moves),
         visit=tuple(int(i) for i in visit),
+        turntable_s=turn_s,
     )

@@ -98,3 +98,39 @@ def test_cycle_time_with_home_and_edge_cases():
         cycle_time(np.zeros((2, 6)), [1, 1])
     with pytest.raises(ValueError, match="finite"):
         cycle_time(np.full((1, 6), np.nan), [0])
+
+
+def test_turntable_turn_by_hand():
+    from services.robot_bridge.motion import Turntable
+
+    tt = Turntable(v_max=1.0, a_max=2.0, settle_s=0.3)
+    # π/2 ≥ v²/a = 0.5: trapezoid π/2 / 1 + 1/2, then the settle
+    assert tt.turn_time(0.0, math.pi / 2) == pytest.approx(math.pi / 2 + 0.5 + 0.3, abs=1e-12)
+    # 3π/2 forward is π/2 backward; no turn, no settle
+    assert tt.turn_time(0.0, 3 * math.pi / 2) == pytest.approx(tt.turn_time(0.0, math.pi / 2))
+    assert tt.turn_time(1.0, 1.0) == 0.0
+    # 0.2 rad < 0.5: triangle 2·√(0.2/2)
+    assert tt.turn_time(0.0, 0.2) == pytest.approx(2 * math.sqrt(0.1) + 0.3, abs=1e-12)
+
+
+def test_cycle_time_adds_turntable_moves_serially_or_in_parallel():
+    from services.robot_bridge.motion import Turntable
+
+    qs = np.stack([single(0, 0.1), single(0, 0.2)])
+    angles = [0.0, math.pi / 2]
+    turn = math.pi / 2 + 0.5 + 0.3
+    serial = cycle_time(qs, [0, 1], turntable_rad=angles, q_home=Z)
+    arm = cycle_time(qs, [0, 1], q_home=Z)
+    # the turn out (row 0 → row 1) and back home (row 1 → home at angle 0)
+    assert serial.turntable_s == pytest.approx(2 * turn, abs=1e-12)
+    assert serial.total_s == pytest.approx(arm.total_s + 2 * turn, abs=1e-12)
+    assert arm.turntable_s == 0.0
+    par = cycle_time(
+        qs, [0, 1], turntable_rad=angles, q_home=Z, turntable=Turntable(mode="parallel")
+    )
+    legs = np.array(arm.move_times_s)
+    want = legs[0] + max(legs[1], turn) + max(legs[2], turn)
+    assert par.moves_s == pytest.approx(want, abs=1e-12)
+    assert arm.total_s < par.total_s < serial.total_s
+    with pytest.raises(ValueError, match="turntable_rad"):
+        cycle_time(qs, [0, 1], turntable_rad=[0.0])
