@@ -107,7 +107,7 @@ def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsy
     capsys.readouterr()
     results = []
     for stops in ("1", "8"):
-        assert main(["reach", str(out), "--turntable", stops, "--json"]) == 0
+        assert main(["reach", str(out), "--turntable", stops, "--no-collision", "--json"]) == 0
         results.append(json.loads(capsys.readouterr().out))
     views = len(Plan.model_validate_json(out.read_text()).viewpoints)
     one, eight = results
@@ -117,3 +117,22 @@ def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsy
     assert eight["reachable"] == views and max(eight["turntable_stops_used"]) > 0
     assert eight["cycle_time_s"] > eight["moves_s"] > 0
     assert one["collisions_checked"] is False
+    assert eight["turntable_s"] > 0 and eight["tsp_cycle_time_s"] <= eight["cycle_time_s"]
+
+    # collisions are checked by default, against the plan's part: fewer viewpoints, each listed
+    assert main(["reach", str(out), "--turntable", "8", "--json"]) == 0
+    checked = json.loads(capsys.readouterr().out)
+    assert checked["collisions_checked"] is True
+    assert checked["reachable"] + len(checked["unreachable"]) == views
+    assert checked["reachable"] < views
+    assert all("collision: " in u["reason"] or "out of reach" in u["reason"]
+               for u in checked["unreachable"])  # fmt: skip
+    assert checked["unreachable_surface_share"] == pytest.approx(
+        sum(u["surface_share"] for u in checked["unreachable"]), abs=1e-3
+    )
+    assert sorted(checked["tsp_visit"]) == sorted(
+        set(range(views)) - {u["viewpoint"] for u in checked["unreachable"]}
+    )
+    assert main(["reach", str(out), "--turntable", "8"]) == 0
+    text = capsys.readouterr().out
+    assert "collisions checked" in text and "TSP order" in text and "% of the surface" in text

@@ -215,8 +215,8 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
 
     reach = sub.add_parser(
         "reach",
-        help="which viewpoints of a plan a UR5e cell reaches, and "
-        "the cycle time (no collision checks yet)",
+        help="which viewpoints of a plan a UR5e cell reaches without collisions, and "
+        "the cycle time in the paper's and a TSP order",
     )
     reach.add_argument("plan", type=Path)
     reach.add_argument(
@@ -232,6 +232,15 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
         default=(450.0, 0.0, 50.0),
         metavar=("X", "Y", "Z"),
         help="part origin in the robot base (mm)",
+    )
+    reach.add_argument(
+        "--part", help="the part the plan was made for (default: the plan's part name)"
+    )
+    reach.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    reach.add_argument(
+        "--no-collision",
+        action="store_true",
+        help="skip collision checks (arm and camera against part, fixture, table, itself)",
     )
     reach.add_argument("--json", action="store_true")
 

@@ -459,35 +459,67 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _reach(args: argparse.Namespace) -> int:
-    """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle time."""
+    """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle times."""
     from services.robot_bridge.cell import HOME_Q, Cell, reachability
-    from services.robot_bridge.motion import cycle_time
+    from services.robot_bridge.collision import CollisionScene
+    from services.robot_bridge.ordering import tsp_order
 
     plan = Plan.model_validate_json(args.plan.read_text())
     fixture = np.eye(4)
     fixture[:3, 3] = np.asarray(args.fixture_mm) * 1e-3  # mm at the edge, metres inside
     cell = Cell.with_turntable(args.turntable, fixture=fixture)
-    reach = reachability(cell, plan)
+    scene = None
+    if not args.no_collision:
+        from vantage.parts import load_source, part_source
+
+        part = args.part or plan.part.name
+        mesh = load_source(part_source(part, args.units), repair=bool(plan.part.repairs))
+        scene = CollisionScene.for_cell(cell, mesh)
+    reach = reachability(cell, plan, collisions=scene)
     ok = reach.reachable
-    cycle = cycle_time(reach.q[ok], np.argsort(np.argsort(reach.order[ok])), q_home=HOME_Q)
+    rank = np.argsort(np.argsort(reach.order[ok]))
+    order = tsp_order(reach.q[ok], reach.angle_rad[ok], rank, HOME_Q)
+    share = dict(zip(reach.viewpoint_ids.tolist(), reach.surface_share.tolist(), strict=True))
+    area = plan.part.area_mm2
     result = {
         "viewpoints": len(plan.viewpoints),
         "reachable": int(reach.n_reachable),
-        "unreachable": [{"viewpoint": int(v), "reason": r} for v, r in reach.unreachable],
+        "unreachable": [
+            {
+                "viewpoint": int(v),
+                "reason": r,
+                "surface_share": round(share[v], 5),
+                "area_mm2": round(share[v] * area, 2),
+            }
+            for v, r in reach.unreachable
+        ],
+        "unreachable_surface_share": round(reach.unreachable_share, 5),
         "turntable_stops_used": sorted({int(a) for a in reach.angle_index[ok]}),
-        "cycle_time_s": round(float(cycle.total_s), 3),
-        "moves_s": round(float(cycle.moves_s), 3),
-        "collisions_checked": False,
+        "cycle_time_s": round(float(order.paper.total_s), 3),
+        "moves_s": round(float(order.paper.moves_s), 3),
+        "turntable_s": round(float(order.paper.turntable_s), 3),
+        "tsp_cycle_time_s": round(float(order.tsp.total_s), 3),
+        "tsp_turntable_s": round(float(order.tsp.turntable_s), 3),
+        "tsp_visit": [int(reach.viewpoint_ids[ok][i]) for i in order.visit],
+        "collisions_checked": reach.collisions_checked,
     }
     if args.json:
         print(json.dumps(result, indent=2))
     else:
+        checked = "collisions checked" if scene else "collisions NOT checked"
         print(
             f"{result['reachable']}/{result['viewpoints']} viewpoints reachable "
-            f"(turntable stops used: {result['turntable_stops_used']}); cycle time "
-            f"{result['cycle_time_s']:.1f} s, of which moves {result['moves_s']:.1f} s; "
-            f"collisions NOT checked"
+            f"(turntable stops used: {result['turntable_stops_used']}; {checked}); "
+            f"{100 * reach.unreachable_share:.1f} % of the surface unreachable"
+        )
+        print(
+            f"cycle time, paper order {result['cycle_time_s']:.1f} s (moves "
+            f"{result['moves_s']:.1f} s, turntable {result['turntable_s']:.1f} s); TSP order "
+            f"{result['tsp_cycle_time_s']:.1f} s (turntable {result['tsp_turntable_s']:.1f} s)"
         )
         for item in result["unreachable"]:
-            print(f"  viewpoint {item['viewpoint']}: {item['reason']}")
+            print(
+                f"  viewpoint {item['viewpoint']} ({100 * item['surface_share']:.2f} % of the "
+                f"surface, {item['area_mm2']:.0f} mm²): {item['reason']}"
+            )
     return 0
