@@ -5,9 +5,9 @@ Lengths are metres and angles radians unless a field's name says otherwise (``_m
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from common.camera import CameraModel
 
@@ -27,6 +27,7 @@ PLAN_VERSION = 1
 
 Vec3 = tuple[float, float, float]
 SearchMethod = Literal["auto", "bo", "exp"]
+Presegment = Literal["none", "region_growing"]
 
 
 class _Model(BaseModel):
@@ -51,6 +52,27 @@ class PlanSettings(_Model):
     regions: Annotated[int, Field(ge=1)] = 6
     #: Density of the independent verification sample (points per mm²).
     verify_points_per_mm2: Annotated[float, Field(gt=0)] = 10.0
+    #: Stage-1 pre-segmentation: ``none`` runs K-means over the whole part (the paper's
+    #: method); ``region_growing`` first grows smooth faces over normals and curvature and runs
+    #: stage 1 within each (the paper's future work), so no patch straddles an edge.
+    presegment: Presegment = "none"
+    #: Stage-1 k-means++ initialisations tried per K, the first whose patches all fit taken
+    #: (1: one initialisation per K, the paper's method).
+    planar_restarts: Annotated[int, Field(ge=1)] = 1
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_extensions(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """Leave settings added after version 1 out while they hold their defaults, so plan
+        files and job requests made without them stay byte-identical."""
+        data: dict[str, Any] = handler(self)
+        for name, default in _EXTENSION_DEFAULTS.items():
+            if data.get(name) == default:
+                del data[name]
+        return data
+
+
+#: Settings added after plan version 1, with the defaults that reproduce version-1 plans.
+_EXTENSION_DEFAULTS: dict[str, object] = {"presegment": "none", "planar_restarts": 1}
 
 
 class PartInfo(_Model):

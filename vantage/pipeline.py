@@ -24,7 +24,8 @@ from common.raycast import RayCaster
 from common.sampling import SurfaceSample, planning_density, poisson_disk_sample, sample_spacing
 from common.seeding import derive_seed
 from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
-from services.segmenter.planar import PlanarSegmentation, segment_planar
+from services.segmenter.grow import grow_regions
+from services.segmenter.planar import PlanarSegmentation, segment_planar, segment_planar_regions
 from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_views
 from services.viewpoint.placement import up_vectors
 from services.viewpoint.regions import assign_regions, traversal_order
@@ -138,15 +139,36 @@ def sample_stage(
 def planar_stage(
     sample: SurfaceSample, camera: CameraModel, settings: PlanSettings
 ) -> PlanarSegmentation:
-    """Stage "planar": planar patches that fit the depth of field."""
+    """Stage "planar": planar patches that fit the depth of field.
+
+    With ``settings.presegment == "region_growing"`` the sample is first grown into smooth
+    faces (neighbours within 4 sample spacings, about two point pitches) and the search runs
+    within each face.
+    """
     density = planning_density(camera, settings.points_per_fov)
+    neighbour_m = 4 * sample_spacing(density)
+    max_inc = math.radians(settings.max_incidence_deg)
+    seed = derive_seed(settings.seed, _PLANAR)
+    if settings.presegment == "region_growing":
+        grown = grow_regions(sample.points, sample.normals, radius_m=neighbour_m)
+        return segment_planar_regions(
+            sample.points,
+            sample.normals,
+            grown.labels,
+            camera,
+            max_incidence_rad=max_inc,
+            neighbour_m=neighbour_m,
+            seed=seed,
+            restarts=settings.planar_restarts,
+        )
     return segment_planar(
         sample.points,
         sample.normals,
         camera,
-        max_incidence_rad=math.radians(settings.max_incidence_deg),
-        neighbour_m=4 * sample_spacing(density),
-        seed=derive_seed(settings.seed, _PLANAR),
+        max_incidence_rad=max_inc,
+        neighbour_m=neighbour_m,
+        seed=seed,
+        restarts=settings.planar_restarts,
     )
 
 
