@@ -40,3 +40,17 @@ def test_table2_square_compares_bo_and_exponential_search() -> None:
         # at least the covering bound of a 400 mm² square by 10.7 mm² circles
         assert result["k"] >= math.ceil(400 / 10.7)
         assert result["final_cv_percent"] == 0.0
+
+
+def test_bench_presegment_compares_side_by_side(tmp_path, capsys) -> None:
+    out = tmp_path / "presegment.json"
+    assert main(["bench", "--presegment", "--parts", "t_stiffener", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "presegment" in printed.split("{", 1)[0]  # the table comes first
+    result = json.loads(out.read_text())
+    (row,) = result["presegment"]
+    assert row["part"] == "t_stiffener"
+    for side in ("without", "with"):
+        assert row[side]["constraint_violation"] == 0.0
+        assert row[side]["coverage"] >= 0.997
+    assert row["viewpoints_saved"] == row["without"]["viewpoints"] - row["with"]["viewpoints"]

@@ -117,3 +117,12 @@ def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsy
     assert eight["reachable"] == views and max(eight["turntable_stops_used"]) > 0
     assert eight["cycle_time_s"] > eight["moves_s"] > 0
     assert one["collisions_checked"] is False
+
+
+def test_plan_with_presegmentation_records_it_in_the_plan(tmp_path: Path) -> None:
+    out = tmp_path / "plan.json"
+    args = ["plan", "t_stiffener", "--quiet", "--out", str(out), "--presegment", "region-growing"]
+    assert main([*args, *FAST]) == 0
+    plan = Plan.model_validate_json(out.read_text())
+    assert plan.settings.presegment == "region_growing"
+    assert plan.metrics.constraint_violation == 0.0

@@ -32,7 +32,14 @@ from common.models import PlanSettings
 from vantage.parts import PAPER_VIEWPOINTS, bundled_parts, read_manifest
 from vantage.pipeline import STAGES, plan_part
 
-__all__ = ["CLUSTER_TARGETS", "bench_cluster", "bench_parts", "bench_table2", "run_bench"]
+__all__ = [
+    "CLUSTER_TARGETS",
+    "bench_cluster",
+    "bench_parts",
+    "bench_presegment",
+    "bench_table2",
+    "run_bench",
+]
 
 
 def bench_parts(
@@ -63,6 +70,45 @@ def bench_parts(
                 "fov_iterations": m.fov_iterations,
                 "seconds": {s: round(run.timings[s], 4) for s in STAGES},
                 "planning_seconds": round(run.planning_seconds, 4),
+            }
+        )
+    return rows
+
+
+#: Metrics compared with and without pre-segmentation, as bench rows name them.
+_PRESEGMENT_KEYS = (
+    "planar_patches",
+    "viewpoints",
+    "packing_efficiency",
+    "constraint_violation",
+    "coverage",
+    "planar_iterations",
+    "planning_seconds",
+)
+
+
+def bench_presegment(
+    specs: list[Any], camera: CameraModel, settings: PlanSettings
+) -> list[dict[str, Any]]:
+    """Plan each part without and with region-growing pre-segmentation (paper section 4.2).
+
+    One row per part: the metrics of both plans side by side and the gain (fewer viewpoints,
+    higher packing efficiency are positive). Only ``presegment`` differs between the plans.
+    """
+    without = bench_parts(specs, camera, settings.model_copy(update={"presegment": "none"}))
+    grown = settings.model_copy(update={"presegment": "region_growing"})
+    with_ = bench_parts(specs, camera, grown)
+    rows = []
+    for a, b in zip(without, with_, strict=True):
+        rows.append(
+            {
+                "part": a["part"],
+                "without": {key: a[key] for key in _PRESEGMENT_KEYS},
+                "with": {key: b[key] for key in _PRESEGMENT_KEYS},
+                "viewpoints_saved": a["viewpoints"] - b["viewpoints"],
+                "packing_efficiency_gain": round(
+                    b["packing_efficiency"] - a["packing_efficiency"], 6
+                ),
             }
         )
     return rows
@@ -172,6 +218,43 @@ def _print_parts(rows: list[dict[str, Any]]) -> None:
         for r in rows
     ]
     _print_table("vantage bench: paper method, strict CV = 0 (seconds per stage)", columns, cells)
+
+
+def _print_presegment(rows: list[dict[str, Any]]) -> None:
+    columns = (
+        "part",
+        "patches",
+        "views",
+        "saved",
+        "PE",
+        "ΔPE",
+        "CV",
+        "coverage",
+        "plan s",
+    )
+
+    def pair(r: dict[str, Any], key: str, spec: str) -> str:
+        return f"{format(r['without'][key], spec)} → {format(r['with'][key], spec)}"
+
+    cells = [
+        [
+            r["part"],
+            pair(r, "planar_patches", "d"),
+            pair(r, "viewpoints", "d"),
+            f"{r['viewpoints_saved']:+d}",
+            pair(r, "packing_efficiency", ".3f"),
+            f"{r['packing_efficiency_gain']:+.3f}",
+            pair(r, "constraint_violation", ".4f"),
+            pair(r, "coverage", ".2%"),
+            pair(r, "planning_seconds", ".3f"),
+        ]
+        for r in rows
+    ]
+    _print_table(
+        "vantage bench --presegment: stage 1 over the whole part → within grown regions",
+        columns,
+        cells,
+    )
 
 
 def _print_table2(rows: list[dict[str, Any]]) -> None:
@@ -823,7 +906,7 @@ def _print_cluster(result: dict[str, Any]) -> None:
 def run_bench(args: argparse.Namespace) -> int:
     """Run the benchmark the arguments ask for; print the table(s) and the JSON."""
     camera = CameraModel.preset("paper")
-    settings = PlanSettings(seed=args.seed)
+    settings = PlanSettings(seed=args.seed, planar_restarts=getattr(args, "planar_restarts", 1))
     if getattr(args, "cluster", False):
         counts = tuple(int(n) for n in args.segmenters.split(",") if n.strip())
         result: dict[str, Any] = {
@@ -853,6 +936,11 @@ def run_bench(args: argparse.Namespace) -> int:
         specs.append(GENERATED["hollow_cylinder_100k"])
     _warm_up(camera, settings)
     result = {"camera": camera.name, "seed": args.seed}
+    if getattr(args, "presegment", False):
+        result["planar_restarts"] = settings.planar_restarts
+        result["presegment"] = bench_presegment(specs, camera, settings)
+        _print_presegment(result["presegment"])
+        return _emit(result, args.json_out)
     rows = bench_parts(specs, camera, settings)
     result["parts"] = rows
     if rows:

@@ -42,6 +42,19 @@ def _add_plan_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--regions", type=int, default=6, help="viewpoint regions (default: 6)")
     parser.add_argument(
+        "--presegment",
+        choices=["none", "region-growing"],
+        default="none",
+        help="grow smooth faces over normals and curvature first and run stage 1 within "
+        "each, so no patch straddles an edge (default: none, the paper's method)",
+    )
+    parser.add_argument(
+        "--planar-restarts",
+        type=int,
+        default=1,
+        help="stage-1 k-means++ initialisations tried per K (default: 1, the paper's method)",
+    )
+    parser.add_argument(
         "--repair",
         action="store_true",
         help="drop degenerate and duplicate faces instead of refusing the mesh",
@@ -88,6 +101,17 @@ def _parser() -> argparse.ArgumentParser:
         help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
     )
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument(
+        "--presegment",
+        action="store_true",
+        help="plan every part without and with region-growing pre-segmentation, side by side",
+    )
+    bench.add_argument(
+        "--planar-restarts",
+        type=int,
+        default=1,
+        help="stage-1 k-means++ initialisations tried per K (default: 1)",
+    )
     bench.add_argument(
         "--cluster",
         action="store_true",
@@ -342,6 +366,8 @@ def _plan(args: argparse.Namespace) -> int:
         points_per_fov=args.points_per_fov,
         max_incidence_deg=args.max_incidence_deg,
         regions=args.regions,
+        presegment=args.presegment.replace("-", "_"),
+        planar_restarts=args.planar_restarts,
     )
     with stage_progress(source.name, enabled=not args.quiet) as progress:
         run = plan_part(

@@ -148,6 +148,8 @@ def _settings(args: argparse.Namespace) -> object:
         points_per_fov=args.points_per_fov,
         max_incidence_deg=args.max_incidence_deg,
         regions=args.regions,
+        presegment=args.presegment.replace("-", "_"),
+        planar_restarts=args.planar_restarts,
     )
 
 
