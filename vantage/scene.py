@@ -44,6 +44,7 @@ __all__ = [
     "ROOT_FRAME",
     "TOPICS",
     "export_scene",
+    "foxglove_schema",
     "optical_matrix",
     "optical_quaternion",
     "palette_rgb",
@@ -411,3 +412,18 @@ _SCHEMA_DIR = Path(__file__).parent / "data" / "foxglove"
 _SCHEMA_TEXT: dict[str, str] = {
     path.stem: path.read_text() for path in sorted(_SCHEMA_DIR.glob("foxglove.*.json"))
 }
+
+
+def foxglove_schema(name: str) -> str:
+    """The official JSON Schema text of a Foxglove message, e.g. ``foxglove.CompressedImage``.
+
+    Raises
+    ------
+    KeyError
+        If the schema is not shipped; the message lists those that are.
+    """
+    try:
+        return _SCHEMA_TEXT[name]
+    except KeyError:
+        shipped = ", ".join(_SCHEMA_TEXT)
+        raise KeyError(f"no Foxglove schema {name!r}: shipped are {shipped}") from None
