@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -11,11 +12,24 @@ from common.types import Bools, Points
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
 
-__all__ = ["RayCaster"]
+__all__ = ["RayCaster", "RayHits"]
 
 #: Extra distance a ray may travel past its target before the target counts as hidden (m).
 #: open3d casts in float32; 10 µm is far above its error at a 0.3 m stand-off.
 HIT_TOLERANCE_M = 1e-5
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """The first surface each ray meets."""
+
+    distances_m: np.ndarray  # (n,) float64, metres along the unit ray; inf on a miss
+    face_ids: np.ndarray  # (n,) int64, the triangle hit; -1 on a miss
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(n,) bool: whether each ray met the surface."""
+        return self.face_ids >= 0
 
 
 class RayCaster:
@@ -48,6 +62,23 @@ class RayCaster:
         rays = np.hstack([origins - self._offset, directions]).astype(np.float32)
         hits = self._scene.cast_rays(self._o3c.Tensor(rays))
         return hits["t_hit"].numpy().astype(np.float64)
+
+    def cast(self, origins: Points, directions: Points) -> RayHits:
+        """Distance to, and triangle of, the first hit along each unit ray.
+
+        Parameters
+        ----------
+        origins, directions : (n, 3) float, metres and unit
+        """
+        if len(origins) == 0:
+            return RayHits(np.empty(0), np.empty(0, np.int64))
+        rays = np.hstack([origins - self._offset, directions]).astype(np.float32)
+        hits = self._scene.cast_rays(self._o3c.Tensor(rays))
+        distances = hits["t_hit"].numpy().astype(np.float64)
+        faces = hits["primitive_ids"].numpy().astype(np.int64)
+        # open3d marks a miss with t = inf and the id 2³² - 1
+        faces[~np.isfinite(distances)] = -1
+        return RayHits(distances, faces)
 
     def line_of_sight(self, origins: Points, targets: Points) -> Bools:
         """Whether each target is seen from its origin: no surface hit before reaching it.
