@@ -42,6 +42,7 @@ the LEDs, no specular term.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -130,17 +131,11 @@ class Intrinsics:
         )
 
     def rays(self) -> NDArray[np.float64]:
-        """(h·w, 3) unit ray directions through the pixel centres, camera frame, row-major."""
-        v, u = np.mgrid[0 : self.height_px, 0 : self.width_px]
-        d = np.stack(
-            [
-                (u.ravel() - self.cx_px) / self.focal_px,
-                (v.ravel() - self.cy_px) / self.focal_px,
-                np.ones(u.size),
-            ],
-            axis=1,
-        )
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        """(h·w, 3) unit ray directions through the pixel centres, camera frame, row-major.
+
+        Computed once per intrinsics and shared (read-only), as every capture of a plan uses them.
+        """
+        return _rays(self)
 
     def project(self, points_cam: NDArray[np.float64]) -> NDArray[np.float64]:
         """(n, 2) pixel coordinates (u right, v down) of camera-frame points with z > 0."""
@@ -430,6 +425,19 @@ def _shading_irradiance(
     interpolate = RegularGridInterpolator((tu, tv, tz), field)
     vector = interpolate(np.clip(query, lo, hi))
     return np.maximum(np.sum(normals_cam * vector, axis=1), 0.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _rays(k: Intrinsics) -> NDArray[np.float64]:
+    """See `Intrinsics.rays`."""
+    v, u = np.mgrid[0 : k.height_px, 0 : k.width_px]
+    d = np.stack(
+        [(u.ravel() - k.cx_px) / k.focal_px, (v.ravel() - k.cy_px) / k.focal_px, np.ones(u.size)],
+        axis=1,
+    )
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d.setflags(write=False)
+    return d
 
 
 def _defocus(image: NDArray[np.float64], sigma_px: NDArray[np.float64]) -> NDArray[np.float64]:
