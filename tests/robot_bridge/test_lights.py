@@ -89,12 +89,12 @@ def test_vector_irradiance_agrees_with_irradiance() -> None:
     )
 
 
-@pytest.fixture(scope="module")
-def curved_segment() -> tuple[np.ndarray, np.ndarray]:
-    """The hollow cylinder's outer wall seen 30° from above: a curved, tilted segment, in the
-    camera frame."""
+def cylinder_segment(elevation_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The points of the hollow cylinder's outer wall a camera sees from ``elevation_deg`` above
+    the horizontal: a curved segment, in the camera frame."""
     mesh = hollow_cylinder()
-    direction = np.array([-math.cos(math.radians(30)), 0.0, -math.sin(math.radians(30))])
+    elevation = math.radians(elevation_deg)
+    direction = np.array([-math.cos(elevation), 0.0, -math.sin(elevation)])
     focus = np.array([0.0375, 0.0, 0.025])
     position = focus - CAMERA.standoff_m * direction
     pose = camera_pose(position, direction, [0.0, 0.0, 1.0])
@@ -113,10 +113,8 @@ def curved_segment() -> tuple[np.ndarray, np.ndarray]:
     return points, normals
 
 
-def test_adaptive_pattern_lights_the_segment_more_evenly(
-    curved_segment: tuple[np.ndarray, np.ndarray],
-) -> None:
-    points, normals = curved_segment
+def test_adaptive_pattern_lights_the_segment_more_evenly() -> None:
+    points, normals = cylinder_segment(30.0)
     ring = led_ring()
     all_on = LedPattern.uniform(ring.count)
     pattern = adaptive_pattern(ring, points, normals)
@@ -129,6 +127,17 @@ def test_adaptive_pattern_lights_the_segment_more_evenly(
         / irradiance(ring, all_on, points, normals).mean()
     )
     assert ratio > 1 / 3
-    # no lit LED glares anywhere on the segment, though some of the ring would
+
+
+def test_adaptive_pattern_leaves_out_the_leds_that_glare() -> None:
+    """Seen head on, the wall's curvature mirrors part of the ring into the lens."""
+    points, normals = cylinder_segment(0.0)
+    ring = led_ring()
     glare = glare_mask(ring, points, normals).any(axis=0)
-    assert glare.any() and not (glare & (pattern.levels > 0)).any()
+    assert 0 < glare.sum() < ring.count
+    pattern = adaptive_pattern(ring, points, normals)
+    assert (pattern.levels > 0).any() and not (glare & (pattern.levels > 0)).any()
+    # a wider specular lobe rules out more of the ring
+    assert glare_mask(ring, points, normals, glare_half_angle_deg=10.0).any(axis=0).sum() > (
+        glare.sum()
+    )
