@@ -8,7 +8,10 @@ Tree::
     │   └── MeshValidationError    geometry defects (NaN, zero area, non-manifold, ...)
     ├── UnitsError                 unknown unit, or a size implausible for the unit given
     ├── CameraError                an inconsistent or unreadable camera description
-    └── PlanningError              a stage could not produce a valid result
+    ├── PlanningError              a stage could not produce a valid result
+    └── ExecutionError             a plan's execution on the cell stopped short
+        ├── ExecutionCancelledError    the job was cancelled; the arm is stopped
+        └── ExecutionInterruptedError  the bridge is shutting down; resumable
 
 Each error keeps its facts as fields and builds its message from them, so handlers and audit
 logs can read them without parsing text. ``retryable`` tells a job queue whether trying the
@@ -21,6 +24,9 @@ from pathlib import Path
 
 __all__ = [
     "CameraError",
+    "ExecutionCancelledError",
+    "ExecutionError",
+    "ExecutionInterruptedError",
     "MeshError",
     "MeshLoadError",
     "MeshValidationError",
@@ -72,3 +78,23 @@ class PlanningError(VantageError):
         self.stage = stage
         self.detail = detail
         super().__init__(f"{stage}: {detail}")
+
+
+class ExecutionError(VantageError):
+    """Raised when the execution of a plan on the cell stops before its last step."""
+
+    def __init__(self, job_id: str, step: int, detail: str) -> None:
+        self.job_id = job_id
+        self.step = step
+        self.detail = detail
+        super().__init__(f"job {job_id}, step {step}: {detail}")
+
+
+class ExecutionCancelledError(ExecutionError):
+    """Raised when a job is cancelled while its plan executes; the arm has been stopped."""
+
+
+class ExecutionInterruptedError(ExecutionError):
+    """Raised when the bridge shuts down between steps; the done steps are journalled."""
+
+    retryable = True

@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass
 
 from common.camera import CameraModel
+from common.execution import ExecuteSettings
 from common.models import PlanSettings
 from common.wire import SubmitRequest
 
@@ -24,19 +25,21 @@ class JobRequest:
     camera: CameraModel
     settings: PlanSettings
     repair: bool
+    #: How to execute the plan on the cell; None: plan only.
+    execute: ExecuteSettings | None = None
 
     def to_bytes(self) -> bytes:
-        return json.dumps(
-            {
-                "part_name": self.part_name,
-                "file_name": self.file_name,
-                "units": self.units,
-                "camera": self.camera.model_dump(),
-                "settings": self.settings.model_dump(),
-                "repair": self.repair,
-            },
-            sort_keys=True,
-        ).encode()
+        raw = {
+            "part_name": self.part_name,
+            "file_name": self.file_name,
+            "units": self.units,
+            "camera": self.camera.model_dump(),
+            "settings": self.settings.model_dump(),
+            "repair": self.repair,
+        }
+        if self.execute is not None:  # absent otherwise: plan-only requests keep their bytes
+            raw["execute"] = self.execute.model_dump()
+        return json.dumps(raw, sort_keys=True).encode()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> JobRequest:
@@ -48,6 +51,7 @@ class JobRequest:
             CameraModel.model_validate(raw["camera"]),
             PlanSettings.model_validate(raw["settings"]),
             raw["repair"],
+            ExecuteSettings.model_validate(raw["execute"]) if "execute" in raw else None,
         )
 
 
@@ -67,5 +71,6 @@ def job_request_blobs(submit: SubmitRequest) -> dict[str, bytes]:
         submit.camera,
         submit.settings,
         submit.repair,
+        submit.execute,
     )
     return {"request": request.to_bytes(), "mesh": mesh}

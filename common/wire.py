@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from common.camera import CameraModel
+from common.execution import ExecuteSettings
 from common.models import PlanSettings
 
 __all__ = [
@@ -47,7 +48,7 @@ INLINE_BLOB_BYTES = 256 * 1024
 #: Largest message a service accepts (mesh files travel inline in a submit, base64).
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 
-Stage = Literal["sample", "planar", "fov", "finish"]
+Stage = Literal["sample", "planar", "fov", "finish", "execute"]
 
 
 class Message(BaseModel):
@@ -77,6 +78,8 @@ class SubmitRequest(Message):
     camera: CameraModel
     settings: PlanSettings = PlanSettings()
     repair: bool = False
+    #: Execute the plan on the inspection cell once it is made (needs a robot bridge).
+    execute: ExecuteSettings | None = None
 
 
 class SubmitReply(Message):
@@ -163,6 +166,8 @@ class JobStatus(Message):
 class ResultReply(Message):
     job_id: str
     plan_json: str
+    #: The execution report, when the job executed its plan.
+    execution_json: str | None = None
 
 
 class DeadLetter(Message):
@@ -202,6 +207,8 @@ class Event(Message):
         "job_cancelled",
         "redriven",
         "refused",
+        "progress",
+        "captured",
     ]
     stage: Stage | None = None
     shard: int | None = None

@@ -86,7 +86,11 @@ def run_task(
         plan = finished.plan
         return TaskOutput(
             {"plan": plan.to_json().encode()},
-            {"viewpoints": plan.metrics.viewpoints, "coverage": plan.metrics.coverage},
+            {
+                "viewpoints": plan.metrics.viewpoints,
+                "coverage": plan.metrics.coverage,
+                **({"execute": True} if request.execute is not None else {}),
+            },
             detail=(finished, sample, planar.labels, mesh),
         )
     raise ValueError(f"unknown stage {stage!r}")

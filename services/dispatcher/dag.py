@@ -1,6 +1,7 @@
 """The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
 
-sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish.
+sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish
+[→ execute, when the job asks for its plan to be driven on the cell].
 It mirrors the stage order of `vantage.pipeline.plan_part`; the task inputs are blob hashes,
 under the names the stage functions of `vantage.tasks.run_task` read.
 """
@@ -64,5 +65,9 @@ def after(
         joined.update({f"views-{s}": done[("fov", s)].outputs["views"] for s in shards})
         return Step([("finish", 0, joined)])
     if stage == "finish":
+        if facts.get("execute"):
+            return Step([("execute", 0, {**inputs, "plan": outputs["plan"]})])
         return Step(result_sha=outputs["plan"])
+    if stage == "execute":
+        return Step(result_sha=inputs["plan"])
     raise ValueError(f"unknown stage {stage!r}")

@@ -322,7 +322,13 @@ class Dispatcher:
                 + (f": {job['error']}" if job["error"] else ""),
             )
         plan = self.store.get_blob(job["result_sha"]) or b""
-        return ResultReply(job_id=job["id"], plan_json=plan.decode())
+        executed = self.store.outputs(job["id"], "execute")
+        report = self.store.get_blob(executed["execution"]) if executed else None
+        return ResultReply(
+            job_id=job["id"],
+            plan_json=plan.decode(),
+            execution_json=report.decode() if report else None,
+        )
 
     def _cancel(self, request: CancelRequest) -> Message:
         outcome = self.store.cancel(request.job_id, time.time_ns())

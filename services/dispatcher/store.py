@@ -168,6 +168,16 @@ class Store:
             ).fetchall()
         return [_row(r) for r in rows]
 
+    def outputs(self, job_id: str, stage: str, shard: int = 0) -> dict[str, str] | None:
+        """The output blobs of a done task, or None if it is not done (or does not exist)."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT outputs FROM tasks WHERE job_id = ? AND stage = ? AND shard = ?"
+                " AND state = 'done'",
+                (job_id, stage, shard),
+            ).fetchone()
+        return None if row is None else dict(json.loads(row["outputs"]))
+
     def cancel(self, job_id: str, now_ns: int) -> Outcome:
         """Cancel a running job: its pending tasks never run, its leased ones are refused."""
         with self._lock, self._tx() as db:

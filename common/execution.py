@@ -1,0 +1,153 @@
+"""What executing a plan on the inspection cell asks for and reports: settings, commands, captures.
+
+A job that asks to execute its plan carries `ExecuteSettings`. The robot bridge announces each
+driver command as a `RobotCommand` and its outcome as a `RobotAck`, each capture as a
+`CaptureRecord`, and ends with an `ExecutionReport` (schema ``vantage.execution`` v1). All are
+pydantic models, so the audit trail stores them under their own JSON Schemas. SI units: metres,
+radians, seconds, unless a name says otherwise (``_ns``, ``_deg``, ``_mm2``).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "EXECUTION_SCHEMA",
+    "CaptureRecord",
+    "ExecuteSettings",
+    "ExecutionReport",
+    "RobotAck",
+    "RobotCommand",
+    "StepReport",
+    "UnreachableView",
+]
+
+EXECUTION_SCHEMA = "vantage.execution"
+
+Vec = tuple[float, ...]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ExecuteSettings(_Model):
+    """How a job's plan is executed on the cell."""
+
+    #: Visiting order: the plan's own (``Viewpoint.order``, the paper's bottom-to-top regions)
+    #: or the joint-space shortest tour.
+    order: Literal["paper", "tsp"] = "paper"
+    #: Equally spaced turntable stops tried for viewpoints the arm cannot reach at 0°; 1 = none.
+    turntable_stops: Annotated[int, Field(ge=1, le=72)] = 8
+    #: Check arm and camera against part, fixture and table before every motion.
+    collision_check: bool = True
+    #: Side of the simulated image (px); the real ROI is larger, the field of view the same.
+    image_px: Annotated[int, Field(ge=32, le=2048)] = 256
+
+
+class RobotCommand(_Model):
+    """One command the bridge gives a driver, announced before it is carried out."""
+
+    v: Literal[1] = 1
+    job_id: str
+    step: int
+    command: Literal["moveJ", "stopJ", "turntable", "lights", "capture"]
+    #: Target joints (rad) for moveJ.
+    q: Vec | None = None
+    #: Target turntable angle (rad).
+    angle: float | None = None
+    speed: float | None = None
+    acceleration: float | None = None
+    #: LED levels for lights, run-length text: ``"0*100,255*284"`` (level*count, ring order).
+    levels: str | None = None
+    time_ns: int
+
+
+class RobotAck(_Model):
+    """A driver's answer to a command: done or not, how long it took, where the arm is."""
+
+    v: Literal[1] = 1
+    job_id: str
+    step: int
+    command: str
+    ok: bool
+    duration_s: float
+    q: Vec
+    detail: str | None = None
+    time_ns: int
+
+
+class CaptureRecord(_Model):
+    """The metadata of one captured image; the image itself travels beside it."""
+
+    v: Literal[1] = 1
+    job_id: str
+    step: int
+    viewpoint_id: int
+    #: PNG file name, relative to the job's image directory.
+    image: str
+    image_sha256: str
+    width: int
+    height: int
+    #: Camera pose in the part frame: position (m) and optical axis.
+    position: Vec
+    direction: Vec
+    #: Image-up vector (fixes the roll).
+    up: Vec
+    q: Vec
+    turntable_rad: float
+    #: LED levels at the capture, run-length text as in `RobotCommand`.
+    levels: str
+    #: Share of the image's pixels that show surface in focus.
+    in_focus_share: float
+    time_ns: int
+
+
+class StepReport(_Model):
+    """One viewpoint as executed."""
+
+    step: int
+    viewpoint_id: int
+    q: Vec
+    turntable_rad: float
+    image: str
+    #: Whether this run did the step, or found it done by an earlier run of the bridge.
+    resumed: bool
+
+
+class UnreachableView(_Model):
+    """A viewpoint the cell cannot take, and the share of the surface that only it images."""
+
+    viewpoint_id: int
+    reason: str
+    #: Share of the planning sample this viewpoint is responsible for (0–1).
+    surface_share: float
+
+
+class ExecutionReport(_Model):
+    """A plan as executed: steps, what could not be done, time, and the coverage the images show."""
+
+    schema_: Literal["vantage.execution"] = Field(EXECUTION_SCHEMA, alias="schema")
+    version: Literal[1] = 1
+    job_id: str
+    plan_sha256: str
+    settings: ExecuteSettings
+    steps: tuple[StepReport, ...]
+    unreachable: tuple[UnreachableView, ...]
+    #: Estimated cycle times of the two orders (s), and which was driven.
+    cycle_time_paper_s: float
+    cycle_time_tsp_s: float
+    #: Share of the independent verification sample that the captured images show in focus.
+    executed_coverage: float
+    #: The plan's own verified coverage (same sample).
+    planned_coverage: float
+    #: Share of the points the plan's check counts covered that some image shows in focus.
+    planned_captured: float
+
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+    def to_json(self) -> str:
+        """Stable JSON: the report file as written."""
+        return self.model_dump_json(by_alias=True, indent=2) + "\n"
