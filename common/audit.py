@@ -4,7 +4,10 @@ One shared recorder sits in the bus's send and receive paths (`common.bus.Bus`),
 and replies are recorded too, not only publications. Each wire message type has a fixed topic
 (``vantage.submit``, ``vantage.lease.reply``, ...); job ids travel in the payloads. Payloads are
 recorded byte for byte as they crossed the wire (JSON), under the pydantic model's JSON Schema.
-A request and its reply share the MCAP sequence number, so they can be paired later. Blob bytes
+A request and its reply share the MCAP sequence number, so they can be paired later. The robot
+bridge's traffic (``robot/<cell>/<channel>``) goes to ``vantage.robot.<channel>``: commands,
+acknowledgements and capture metadata under their models' schemas, images and camera poses as
+`foxglove.CompressedImage` and `foxglove.FrameTransform`, so Foxglove shows them. Blob bytes
 are recorded once per file, then referred to by SHA-256. Chunks are flushed at least every
 ``flush_s`` seconds and every ``flush_every`` messages, so a SIGKILL loses at most that window.
 """
@@ -27,7 +30,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from common import wire
+from pydantic import BaseModel
+
+from common import execution, wire
 
 __all__ = ["AuditRecord", "AuditRecorder", "read_audit", "recover", "topic_for"]
 
@@ -77,9 +82,28 @@ def _verb(key: str) -> str:
     return parts[2] if len(parts) > 2 else key
 
 
+#: Model of each robot channel's messages.
+_ROBOT: dict[str, type[BaseModel]] = {
+    "command": execution.RobotCommand,
+    "ack": execution.RobotAck,
+    "capture": execution.CaptureRecord,
+}
+#: Foxglove schema of the robot channels Foxglove displays.
+_ROBOT_FOXGLOVE = {"image": "foxglove.CompressedImage", "tf": "foxglove.FrameTransform"}
+
+
 def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[str, Any]]:
     """Topic, schema name and JSON Schema for a payload crossing ``key``."""
     verb = _verb(key)
+    if verb == "robot" and not reply:
+        channel = key.split("/")[-1]
+        topic = f"vantage.robot.{channel}"
+        if channel in _ROBOT:
+            return topic, _ROBOT[channel].__name__, _schema(_ROBOT[channel])
+        if channel in _ROBOT_FOXGLOVE:
+            name = _ROBOT_FOXGLOVE[channel]
+            return topic, name, _foxglove_schema(name)
+        return topic, "Bytes", {"title": "Bytes"}
     if verb in ("blob", "blob-put") and not (reply and verb == "blob-put"):
         return "vantage.blob", "Blob", _BLOB_SCHEMA
     if reply and payload.startswith(b'{"v":1,"error"'):
@@ -96,9 +120,20 @@ def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[
 
 
 @functools.cache
-def _schema(model: type[wire.Message]) -> dict[str, Any]:
+def _schema(model: type[BaseModel]) -> dict[str, Any]:
     """A model's JSON Schema, computed once (it is asked for on every recorded message)."""
     return model.model_json_schema()
+
+
+@functools.cache
+def _foxglove_schema(name: str) -> dict[str, Any]:
+    """An official Foxglove JSON Schema, from the package data the scene export ships."""
+    from importlib.resources import files
+
+    schema: dict[str, Any] = json.loads(
+        files("vantage").joinpath("data", "foxglove", f"{name}.json").read_text()
+    )
+    return schema
 
 
 def _software_version() -> str:

@@ -91,6 +91,10 @@ class Keys:
     def alive(self, stage: str, worker: str) -> str:
         return f"{self.root}/alive/{stage}/{worker}"
 
+    def robot(self, cell: str, channel: str) -> str:
+        """A cell's robot traffic: command, ack, capture, image, tf (out); stop, resume (in)."""
+        return f"{self.root}/robot/{cell}/{channel}"
+
 
 class Bus:
     """An open zenoh session with typed request/reply helpers; close it, or use ``with``."""
@@ -180,8 +184,11 @@ class Bus:
 
         self._declared.append(self._session.declare_queryable(key, handler))
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
-        """Call ``callback(key, payload)`` for every sample published on ``key``."""
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Callable[[], None]:
+        """Call ``callback(key, payload)`` for every sample published on ``key``.
+
+        Returns a function that ends the subscription (it also ends when the bus closes).
+        """
         recorder = self.recorder
 
         def receive(sample: Any) -> None:
@@ -190,7 +197,15 @@ class Bus:
                 recorder.record(key_expr, data, "received")
             callback(key_expr, data)
 
-        self._declared.append(self._session.declare_subscriber(key, receive))
+        subscriber = self._session.declare_subscriber(key, receive)
+        self._declared.append(subscriber)
+
+        def end() -> None:
+            if subscriber in self._declared:
+                self._declared.remove(subscriber)
+                subscriber.undeclare()
+
+        return end
 
     def on_departure(self, key: str, callback: Callable[[str], None]) -> None:
         """Call ``callback(token_key)`` when a liveliness token under ``key`` disappears

@@ -246,8 +246,23 @@ class Worker:
             self._done.wait(min(held.values(), default=0.05))
 
 
-def run_worker(config: WorkerConfig, compute: Compute) -> int:
-    """Run a worker until SIGTERM or SIGINT, then drain and close."""
+def _unbound(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
+    raise RuntimeError("worker compute used before the factory made it")
+
+
+def run_worker(
+    config: WorkerConfig,
+    compute: Compute | None = None,
+    *,
+    factory: Callable[[Bus, Worker], Compute] | None = None,
+) -> int:
+    """Run a worker until SIGTERM or SIGINT, then drain and close.
+
+    Give ``compute``, or a ``factory`` that makes it from the open bus and the worker, for a
+    stage that also publishes beside its results (the robot bridge).
+    """
+    if (compute is None) == (factory is None):
+        raise ValueError("give compute or factory, not both or neither")
     from common.audit import AuditRecorder
     from common.signals import shutdown_event
 
@@ -259,7 +274,9 @@ def run_worker(config: WorkerConfig, compute: Compute) -> int:
     )
     try:
         with open_bus(config.bus, recorder) as bus:
-            worker = Worker(bus, config, compute)
+            worker = Worker(bus, config, compute or _unbound)
+            if factory is not None:
+                worker.compute = factory(bus, worker)
             watcher = threading.Thread(target=lambda: (stop.wait(), worker.stop()), daemon=True)
             watcher.start()
             worker.run()

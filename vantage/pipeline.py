@@ -21,7 +21,13 @@ from common.imaging import paired_view_masks
 from common.mesh import InspectionMesh
 from common.models import PartInfo, PatchReport, Plan, PlanMetrics, PlanSettings, Viewpoint
 from common.raycast import RayCaster
-from common.sampling import SurfaceSample, planning_density, poisson_disk_sample, sample_spacing
+from common.sampling import (
+    SurfaceSample,
+    planning_density,
+    poisson_disk_sample,
+    sample_spacing,
+    uniform_sample,
+)
 from common.seeding import derive_seed
 from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
 from services.segmenter.grow import grow_regions
@@ -39,6 +45,8 @@ __all__ = [
     "plan_part",
     "planar_stage",
     "sample_stage",
+    "verification_sample",
+    "verification_seed",
     "views_stage",
 ]
 
@@ -340,6 +348,18 @@ def finish_stage(
         metrics=metrics,
     )
     return Finished(plan, view_of_point, coverage)
+
+
+def verification_seed(settings: PlanSettings) -> int:
+    """Seed of the independent sample a plan's coverage is verified on."""
+    return derive_seed(settings.seed, _VERIFY)
+
+
+def verification_sample(mesh: InspectionMesh, settings: PlanSettings) -> SurfaceSample:
+    """The independent sample a plan's coverage is verified on (the executed run's, too)."""
+    return uniform_sample(
+        mesh, settings.verify_points_per_mm2 * 1e6, seed=verification_seed(settings)
+    )
 
 
 def _patch_of_views(placed: list[PlacedView], patch_labels: np.ndarray) -> np.ndarray:

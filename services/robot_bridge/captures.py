@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from common.coverage import VERIFY_DENSITY_PER_M2
 from common.sampling import uniform_sample
@@ -21,6 +22,8 @@ from common.types import Bools, Points
 from services.robot_bridge.render import Frame, to_camera
 
 if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
     from common.coverage import CoverageReport
     from common.mesh import InspectionMesh
 
@@ -30,6 +33,7 @@ __all__ = [
     "captured_points",
     "compare_coverage",
     "executed_coverage",
+    "recorded_points",
 ]
 
 Field = Literal["image", "circle"]
@@ -103,10 +107,29 @@ def captured_points(
         return covered
     tree = cKDTree(points)
     for frame in frames:
-        near = np.asarray(tree.query_ball_point(*_focus_sphere(frame)), dtype=np.int64)
-        if near.size:
-            covered[near[_recorded(frame, points[near], field, depth_tolerance_px)]] = True
+        covered[
+            recorded_points(frame, points, tree, field=field, depth_tolerance_px=depth_tolerance_px)
+        ] = True
     return covered
+
+
+def recorded_points(
+    frame: Frame,
+    points: Points,
+    tree: cKDTree,
+    *,
+    field: Field = "image",
+    depth_tolerance_px: float = DEPTH_TOLERANCE_PX,
+) -> NDArray[np.int64]:
+    """Indices of the ``points`` one frame recorded in focus, unoccluded.
+
+    ``tree`` is a k-d tree over ``points``, built once for many frames (the robot bridge asks
+    frame by frame, as the captures come in); the other parameters are `captured_points`'.
+    """
+    near = np.asarray(tree.query_ball_point(*_focus_sphere(frame)), dtype=np.int64)
+    if not near.size:
+        return near
+    return near[_recorded(frame, points[near], field, depth_tolerance_px)]
 
 
 def executed_coverage(

@@ -9,13 +9,16 @@ rotation vector). :mod:`services.robot_bridge.sim` implements all four in simula
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Camera", "Frame", "LightController", "RobotDriver", "Turntable"]
+if TYPE_CHECKING:
+    from services.robot_bridge.render import Frame
+
+__all__ = ["Camera", "LightController", "RobotDriver", "Shot", "Turntable"]
 
 
 class RobotDriver(Protocol):
@@ -55,29 +58,25 @@ class Turntable(Protocol):
 
 
 @dataclass(frozen=True, eq=False)
-class Frame:
+class Shot:
     """One captured image, with what a simulation also knows about it.
 
     Attributes
     ----------
     image : (h, w) uint8
         Grey levels.
-    depth_m : (h, w) float32 or None
-        Distance along the optical axis to the surface, NaN where none; simulated cameras only.
-    in_focus : (h, w) bool or None
-        Pixels showing surface within the depth of field; simulated cameras only.
+    geometry : Frame or None
+        Simulated cameras only: the pose, depth map and in-focus mask behind the image.
     """
 
     image: NDArray[np.uint8]
-    depth_m: NDArray[np.float32] | None = None
-    in_focus: NDArray[np.bool_] | None = None
-    extra: dict[str, object] = field(default_factory=dict)
+    geometry: Frame | None = None
 
 
 class Camera(Protocol):
     """An area camera triggered by software."""
 
-    def capture(self) -> Frame:
+    def capture(self) -> Shot:
         """Expose and read out one image."""
         ...
 

@@ -314,6 +314,7 @@ def adaptive_pattern(
     *,
     brightness: float = 0.5,
     glare_half_angle_deg: float = 5.0,
+    sectors: int = 16,
 ) -> LedPattern:
     """LED levels that light a viewpoint's segment evenly, without glare.
 
@@ -333,6 +334,8 @@ def adaptive_pattern(
         Target irradiance as a share of the clear LEDs' full-level mean.
     glare_half_angle_deg : float, degrees
         See `glare_mask`.
+    sectors : int
+        Azimuth sectors per ring of LEDs; the LEDs of a sector share one level in the fit.
 
     Returns
     -------
@@ -367,10 +370,23 @@ def adaptive_pattern(
     usable = clear if clear.any() else lights
     levels = np.zeros(ring.count)
     if usable.any():
-        target = brightness * float(gain[:, usable].sum(axis=1).mean())
-        fit = lsq_linear(
-            gain[:, usable] / target, np.ones(len(points)), bounds=(0, 1), method="bvls"
-        )
+        # one unknown per sector of a ring, not per LED: the irradiance of neighbouring LEDs is
+        # nearly collinear, so the fit loses little and is solved in milliseconds, not seconds
+        group = np.unique(_sectors(ring, sectors)[usable], return_inverse=True)[1]
+        grouped = np.zeros((len(points), int(group.max()) + 1))
+        np.add.at(grouped.T, group, gain[:, usable].T)
+        target = brightness * float(grouped.sum(axis=1).mean())
+        fit = lsq_linear(grouped / target, np.ones(len(points)), bounds=(0, 1), method="bvls")
         if fit.x.max() > 0:
-            levels[usable] = np.rint(255.0 * fit.x / fit.x.max())
+            levels[usable] = np.rint(255.0 * fit.x[group] / fit.x.max())
     return LedPattern(levels.astype(np.int64))
+
+
+def _sectors(ring: LedRing, sectors: int) -> NDArray[np.int64]:
+    """Sector id of every LED: its ring (by radius, 0.1 mm bins) × its azimuth sector."""
+    xy = ring.positions_m[:, :2]
+    radius = np.round(np.hypot(xy[:, 0], xy[:, 1]) * 1e4).astype(np.int64)
+    ring_id = np.unique(radius, return_inverse=True)[1]
+    azimuth = np.mod(np.arctan2(xy[:, 1], xy[:, 0]), 2 * math.pi)
+    sector = np.minimum((azimuth / (2 * math.pi) * sectors).astype(np.int64), sectors - 1)
+    return ring_id * sectors + sector

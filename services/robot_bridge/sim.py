@@ -12,14 +12,24 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from services.robot_bridge.drivers import Shot
 from services.robot_bridge.kinematics import JointLimits, forward, inverse, nearest_solution
+from services.robot_bridge.lights import LedPattern, LedRing, led_ring
 from services.robot_bridge.motion import A_MAX, V_MAX
 
-__all__ = ["SimRobot", "SimTurntable", "trapezoid_progress"]
+if TYPE_CHECKING:
+    from common.camera import CameraModel
+    from common.mesh import InspectionMesh
+    from common.raycast import RayCaster
+    from services.robot_bridge.cell import Cell
+
+__all__ = ["SimCamera", "SimLights", "SimRobot", "SimTurntable", "trapezoid_progress"]
 
 FloatArray = NDArray[np.float64]
 
@@ -204,6 +214,87 @@ class SimTurntable:
 
     def stop(self) -> None:
         self._clock.stop()
+
+
+class SimLights:
+    """A simulated LED ring: holds the levels the renderer lights the part with."""
+
+    def __init__(self, ring: LedRing | None = None) -> None:
+        self.ring = ring or led_ring()
+        self._levels = np.full(self.ring.count, 255, dtype=np.uint8)
+
+    @property
+    def count(self) -> int:
+        return self.ring.count
+
+    def set_levels(self, levels: NDArray[np.uint8]) -> None:
+        levels = np.asarray(levels)
+        if levels.shape != (self.count,):
+            raise ValueError(f"levels must have shape ({self.count},), got {levels.shape}")
+        self._levels = LedPattern(levels).levels
+
+    def levels(self) -> NDArray[np.uint8]:
+        return self._levels.copy()
+
+
+@dataclass(frozen=True, eq=False)
+class _Scene:
+    mesh: InspectionMesh
+    caster: RayCaster
+    camera: CameraModel
+    cell: Cell
+    resolution_px: int
+
+
+class SimCamera:
+    """A simulated camera on the arm's flange: renders the part from where arm and table put it.
+
+    The pose comes from the arm's joints and the turntable's angle through the cell's
+    transforms (part → camera = (fixture · Rz(angle))⁻¹ · flange · hand-eye), so a wrong joint
+    vector images the wrong patch, as it would on the real cell. `load` gives it the job's part.
+    """
+
+    def __init__(self, robot: SimRobot, turntable: SimTurntable, lights: SimLights) -> None:
+        self.robot, self.turntable, self.lights = robot, turntable, lights
+        self._scene: _Scene | None = None
+
+    def load(
+        self,
+        mesh: InspectionMesh,
+        caster: RayCaster,
+        camera: CameraModel,
+        cell: Cell,
+        resolution_px: int,
+    ) -> None:
+        """Put a part on the fixture and set the optics and image size."""
+        self._scene = _Scene(mesh, caster, camera, cell, resolution_px)
+
+    def pose_in_part(self) -> FloatArray:
+        """Part → camera optical frame now."""
+        from services.robot_bridge.cell import rot_z
+
+        if self._scene is None:
+            raise RuntimeError("SimCamera.load must be given the part before a capture")
+        cell = self._scene.cell
+        base_part = cell.fixture @ rot_z(self.turntable.angle())
+        return np.linalg.inv(base_part) @ self.robot.flange() @ cell.hand_eye
+
+    def capture(self) -> Shot:
+        from services.robot_bridge.render import render
+
+        pose = self.pose_in_part()
+        scene = self._scene
+        assert scene is not None  # pose_in_part checked it
+        shot = render(
+            scene.mesh,
+            scene.camera,
+            pose,
+            self.lights.ring,
+            LedPattern(self.lights.levels()),
+            caster=scene.caster,
+            resolution_px=scene.resolution_px,
+        )
+        return Shot(shot.image, shot.frame)
 
 
 def _rotation(rotvec: FloatArray) -> FloatArray:

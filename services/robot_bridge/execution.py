@@ -1,0 +1,297 @@
+"""Executing a plan on the cell: the program of steps, and the executor that drives the hardware.
+
+A *program* is the plan as the cell will take it: one step per reachable viewpoint, in visiting
+order, each with its turntable angle, joint target and LED levels; viewpoints the cell cannot
+take are listed apart with their reason and share of the surface. The *executor* runs a program
+through the driver interfaces of :mod:`services.robot_bridge.drivers`: turntable, lights,
+joint move, capture, then the image is written and the step journalled. Steps already in the
+journal are skipped, so a redelivered task never repeats a motion already done. It announces
+every command and capture through ``emit`` (the bus adapter publishes them, and the audit trail
+records them); it knows nothing of the bus.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel
+
+from common.errors import ExecutionCancelledError, ExecutionInterruptedError
+from common.execution import CaptureRecord, RobotAck, RobotCommand, StepReport
+from services.robot_bridge.drivers import Camera, LightController, RobotDriver, Shot, Turntable
+from services.robot_bridge.image_message import encode_png
+from services.robot_bridge.journal import Journal
+from services.robot_bridge.lights import LedPattern
+
+__all__ = ["Executor", "Hardware", "Program", "ProgramStep"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class ProgramStep:
+    """One stop of the cell: where the turntable and arm go, how it is lit, what it images.
+
+    Attributes
+    ----------
+    step : int
+        Position in the program, 0 first; with the job id, the step's identity.
+    viewpoint_id : int
+    q : (6,) float, rad
+        Arm joints.
+    turntable_rad : float
+    camera_in_part : (4, 4) float
+        Part → camera optical frame at this stop (metres).
+    levels : (n,) uint8
+        LED ring levels.
+    """
+
+    step: int
+    viewpoint_id: int
+    q: FloatArray
+    turntable_rad: float
+    camera_in_part: FloatArray
+    levels: NDArray[np.uint8]
+
+
+@dataclass(frozen=True, eq=False)
+class Program:
+    """The steps of a plan's execution, in order."""
+
+    steps: tuple[ProgramStep, ...]
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """The cell's drivers."""
+
+    robot: RobotDriver
+    turntable: Turntable
+    camera: Camera
+    lights: LightController
+
+
+#: Maps a shot and its step to the indices of the verification points it shows in focus.
+Imaged = Callable[[Shot, ProgramStep], NDArray[np.int64]]
+
+
+class Executor:
+    """Runs programs on one cell, one at a time, resuming from its journal.
+
+    Args:
+        hardware: the cell's drivers.
+        journal: done steps of this cell.
+        images_dir: images go to ``<images_dir>/<job>/step-SSS-vp-VVV.png``.
+        emit: called with every `RobotCommand`, `RobotAck` and `CaptureRecord`.
+        emit_image: called with each capture's record and PNG bytes.
+        joint_speed, joint_acceleration: of every moveJ (rad/s, rad/s²).
+    """
+
+    def __init__(
+        self,
+        hardware: Hardware,
+        journal: Journal,
+        images_dir: Path,
+        *,
+        emit: Callable[[BaseModel], None],
+        emit_image: Callable[[CaptureRecord, bytes], None],
+        joint_speed: float = 1.05,
+        joint_acceleration: float = 1.4,
+    ) -> None:
+        self.hw, self.journal, self.images_dir = hardware, journal, images_dir
+        self._emit, self._emit_image = emit, emit_image
+        self._speed, self._acceleration = joint_speed, joint_acceleration
+        self._resume = threading.Event()
+        self._resume.set()
+        self._cancelled = threading.Event()
+
+    # ---- control from other threads ----
+
+    def pause(self) -> None:
+        """Stop mid-trajectory and hold until `resume`; the interrupted move is then finished."""
+        self._resume.clear()
+        self.hw.robot.stopJ()
+        self.hw.turntable.stop()
+
+    def resume(self) -> None:
+        self._resume.set()
+
+    def cancel(self) -> None:
+        """Stop mid-trajectory and abandon the program."""
+        self._cancelled.set()
+        self._resume.set()
+        self.hw.robot.stopJ()
+        self.hw.turntable.stop()
+
+    # ---- running ----
+
+    def run(
+        self,
+        job_id: str,
+        program: Program,
+        *,
+        imaged: Imaged,
+        on_step: Callable[[int, int], None] | None = None,
+        shutting_down: threading.Event | None = None,
+    ) -> tuple[list[StepReport], dict[int, NDArray[np.int64]]]:
+        """Drive every step not yet journalled; return all steps and the points each images.
+
+        Args:
+            job_id: with the step number, identifies a step in the journal.
+            program: the steps.
+            imaged: which verification points a capture shows in focus.
+            on_step: called with (steps done, steps in all) after each step.
+            shutting_down: checked between steps.
+
+        Raises:
+            ExecutionCancelledError: `cancel` was called.
+            ExecutionInterruptedError: ``shutting_down`` was set (done steps are journalled).
+        """
+        self._cancelled.clear()
+        done = self.journal.done(job_id)
+        reports: list[StepReport] = []
+        covered: dict[int, NDArray[np.int64]] = {}
+        for step in program.steps:
+            if step.step in done:
+                entry = done[step.step]
+                reports.append(_report(entry.capture, resumed=True))
+                covered[step.step] = entry.covered
+                continue
+            if shutting_down is not None and shutting_down.is_set():
+                raise ExecutionInterruptedError(
+                    job_id,
+                    step.step,
+                    f"the bridge is shutting down; the {len(reports)} steps before are "
+                    "journalled and will not be repeated",
+                )
+            capture, points = self._run_step(job_id, step, imaged)
+            reports.append(_report(capture, resumed=False))
+            covered[step.step] = points
+            if on_step is not None:
+                on_step(len(reports), len(program.steps))
+        return reports, covered
+
+    def _run_step(
+        self, job_id: str, step: ProgramStep, imaged: Imaged
+    ) -> tuple[CaptureRecord, NDArray[np.int64]]:
+        """Turntable, lights, move, capture; write the image; journal the step."""
+        if abs(self.hw.turntable.angle() - step.turntable_rad) > 1e-9:
+            self._command(
+                job_id,
+                step.step,
+                RobotCommand(
+                    job_id=job_id,
+                    step=step.step,
+                    command="turntable",
+                    angle=step.turntable_rad,
+                    time_ns=time.time_ns(),
+                ),
+                lambda: self.hw.turntable.move_to(step.turntable_rad),
+            )
+        levels = LedPattern(step.levels).to_metadata()
+        self._command(
+            job_id,
+            step.step,
+            RobotCommand(
+                job_id=job_id,
+                step=step.step,
+                command="lights",
+                levels=levels,
+                time_ns=time.time_ns(),
+            ),
+            lambda: self.hw.lights.set_levels(step.levels) or True,
+        )
+        q = [float(x) for x in step.q]
+        self._command(
+            job_id,
+            step.step,
+            RobotCommand(
+                job_id=job_id,
+                step=step.step,
+                command="moveJ",
+                q=tuple(q),
+                speed=self._speed,
+                acceleration=self._acceleration,
+                time_ns=time.time_ns(),
+            ),
+            lambda: self.hw.robot.moveJ(q, self._speed, self._acceleration),
+        )
+        self._emit(
+            RobotCommand(job_id=job_id, step=step.step, command="capture", time_ns=time.time_ns())
+        )
+        shot = self.hw.camera.capture()
+        png = encode_png(shot.image)
+        name = f"step-{step.step:03d}-vp-{step.viewpoint_id:03d}.png"
+        path = self.images_dir / job_id / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".png.tmp")
+        tmp.write_bytes(png)
+        tmp.replace(path)  # a journalled step always has its whole image
+        points = imaged(shot, step)
+        h, w = shot.image.shape
+        in_focus = float(shot.geometry.in_focus.mean()) if shot.geometry is not None else 0.0
+        capture = CaptureRecord(
+            job_id=job_id,
+            step=step.step,
+            viewpoint_id=step.viewpoint_id,
+            image=name,
+            image_sha256=hashlib.sha256(png).hexdigest(),
+            width=w,
+            height=h,
+            position=tuple(float(x) for x in step.camera_in_part[:3, 3]),
+            direction=tuple(float(x) for x in step.camera_in_part[:3, 2]),
+            up=tuple(float(-x) for x in step.camera_in_part[:3, 1]),
+            q=tuple(self.hw.robot.getActualQ()),
+            turntable_rad=self.hw.turntable.angle(),
+            levels=levels,
+            in_focus_share=in_focus,
+            time_ns=time.time_ns(),
+        )
+        self.journal.record(capture, points)
+        self._emit(capture)
+        self._emit_image(capture, png)
+        return capture, points
+
+    def _command(
+        self, job_id: str, step: int, command: RobotCommand, act: Callable[[], bool]
+    ) -> None:
+        """Announce a command, carry it out (again after a pause), announce its outcome."""
+        self._emit(command)
+        while True:
+            self._resume.wait()  # paused: (re)start the move once resumed
+            start = time.monotonic()
+            arrived = act()
+            self._emit(
+                RobotAck(
+                    job_id=job_id,
+                    step=step,
+                    command=command.command,
+                    ok=bool(arrived),
+                    duration_s=time.monotonic() - start,
+                    q=tuple(self.hw.robot.getActualQ()),
+                    detail=None if arrived else "stopped mid-trajectory",
+                    time_ns=time.time_ns(),
+                )
+            )
+            if self._cancelled.is_set():
+                raise ExecutionCancelledError(job_id, step, "the job was cancelled; arm stopped")
+            if arrived:
+                return
+
+
+def _report(capture: CaptureRecord, *, resumed: bool) -> StepReport:
+    return StepReport(
+        step=capture.step,
+        viewpoint_id=capture.viewpoint_id,
+        q=capture.q,
+        turntable_rad=capture.turntable_rad,
+        image=capture.image,
+        resumed=resumed,
+    )

@@ -1,0 +1,181 @@
+"""One execute task, from its blobs to its report: the bridge's work, without the bus.
+
+The task carries the job request (part, camera, execute settings) and the plan. The bridge
+builds the cell's program (reach, order, lights), drives it through the executor, and measures
+what the captured images show: the share of the plan's own verification sample seen in focus
+in some image, against the plan's verified coverage.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.execution import ExecutionReport
+from common.jobs import JobRequest
+from common.models import Plan, Viewpoint
+from common.wire import TaskLease
+from services.robot_bridge.cell import Cell
+from services.robot_bridge.drivers import Shot
+from services.robot_bridge.execution import Executor, Hardware, ProgramStep
+from services.robot_bridge.program import build_program
+from vantage.tasks import TaskOutput
+
+if TYPE_CHECKING:
+    from common.camera import CameraModel
+    from common.mesh import InspectionMesh
+    from common.raycast import RayCaster
+    from services.robot_bridge.lights import LedRing
+
+__all__ = ["execute_job", "make_hardware", "segment_lighting"]
+
+
+def make_hardware(q_start: object, *, speedup: float) -> Hardware:
+    """The simulated cell: UR5e, turntable, camera rendering the part, 384-LED ring."""
+    from services.robot_bridge.sim import SimCamera, SimLights, SimRobot, SimTurntable
+
+    robot = SimRobot(q_start, speedup=speedup)
+    turntable = SimTurntable(speedup=speedup)
+    lights = SimLights()
+    return Hardware(robot, turntable, SimCamera(robot, turntable, lights), lights)
+
+
+def execute_job(
+    task: TaskLease,
+    fetch: Callable[[str], bytes],
+    executor: Executor,
+    *,
+    progress: Callable[[int, int], None],
+    shutting_down: threading.Event,
+) -> TaskOutput:
+    """Execute the plan of ``task`` on the executor's cell and report it.
+
+    Raises:
+        ExecutionCancelledError, ExecutionInterruptedError: from the executor.
+    """
+    from scipy.spatial import cKDTree
+    from threadpoolctl import threadpool_limits
+
+    from common.raycast import RayCaster
+    from services.robot_bridge.captures import recorded_points
+    from vantage.parts import PartSource, load_source
+    from vantage.pipeline import verification_sample
+
+    request = JobRequest.from_bytes(fetch(task.blobs["request"]))
+    settings = request.execute
+    if settings is None:
+        raise ValueError(f"job {task.job_id} did not ask for execution")
+    plan_bytes = fetch(task.blobs["plan"])
+    plan = Plan.model_validate_json(plan_bytes)
+    mesh_bytes = fetch(task.blobs["mesh"])
+    source = PartSource(request.part_name, request.file_name, mesh_bytes, request.units)
+    mesh = load_source(source, repair=request.repair)
+    caster = RayCaster.for_mesh(mesh)
+    cell = Cell.with_turntable(settings.turntable_stops)
+    camera = request.camera
+    sim_camera = executor.hw.camera
+    sim_camera.load(mesh, caster, camera, cell, settings.image_px)  # type: ignore[attr-defined]
+    ring = executor.hw.lights.ring  # type: ignore[attr-defined]
+    with threadpool_limits(1):  # small least-squares fits: threads only contend
+        cell_program = build_program(
+            plan,
+            cell,
+            settings,
+            lighting=lambda vp: segment_lighting(mesh, caster, camera, ring, vp),
+            part=mesh if settings.collision_check else None,
+        )
+
+    sample = verification_sample(mesh, plan.settings)
+    tree = cKDTree(sample.points)
+
+    def imaged(shot: Shot, step: ProgramStep) -> NDArray[np.int64]:
+        if shot.geometry is None:
+            raise ValueError("the camera gave no geometry: executed coverage needs a simulation")
+        return recorded_points(shot.geometry, sample.points, tree)
+
+    steps, covered = executor.run(
+        task.job_id,
+        cell_program.program,
+        imaged=imaged,
+        on_step=progress,
+        shutting_down=shutting_down,
+    )
+    seen = np.zeros(len(sample), dtype=bool)
+    for ids in covered.values():
+        seen[ids] = True
+    planned = _planned_mask(plan, mesh, caster, camera)
+    executed = float(seen.mean()) if len(seen) else 0.0
+    report = ExecutionReport(
+        job_id=task.job_id,
+        plan_sha256=hashlib.sha256(plan_bytes).hexdigest(),
+        settings=settings,
+        steps=tuple(steps),
+        unreachable=cell_program.unreachable,
+        cycle_time_paper_s=cell_program.cycle_time_paper_s,
+        cycle_time_tsp_s=cell_program.cycle_time_tsp_s,
+        executed_coverage=executed,
+        planned_coverage=plan.metrics.coverage,
+        planned_captured=float(seen[planned].mean()) if planned.any() else 0.0,
+    )
+    return TaskOutput(
+        {"execution": report.to_json().encode()},
+        {
+            "captures": len(steps),
+            "executed_coverage": executed,
+            "unreachable": len(cell_program.unreachable),
+        },
+    )
+
+
+def segment_lighting(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    camera: CameraModel,
+    ring: LedRing,
+    viewpoint: Viewpoint,
+    *,
+    preview_px: int = 48,
+) -> NDArray[np.uint8]:
+    """LED levels that light what a viewpoint images evenly (adaptive, glare-free).
+
+    The segment is taken from a coarse geometric preview from the viewpoint: the surface it
+    shows in focus, with its face normals, in the camera frame.
+    """
+    from services.robot_bridge.lights import LedPattern, adaptive_pattern
+    from services.robot_bridge.render import image_geometry, to_camera, viewpoint_pose
+
+    pose = viewpoint_pose(viewpoint)
+    frame = image_geometry(mesh, camera, pose, caster=caster, resolution_px=preview_px)
+    seen = frame.in_focus
+    if not seen.any():
+        return LedPattern.uniform(ring.count).levels
+    points, normals = to_camera(pose, frame.points_m[seen], mesh.face_normals[frame.face_ids[seen]])
+    assert normals is not None
+    return adaptive_pattern(ring, points, normals).levels
+
+
+def _planned_mask(
+    plan: Plan, mesh: InspectionMesh, caster: RayCaster, camera: CameraModel
+) -> NDArray[np.bool_]:
+    """The verification points the plan's own check counts as covered."""
+    from common.coverage import verify_coverage
+    from vantage.pipeline import verification_seed
+
+    positions = np.array([v.position for v in plan.viewpoints])
+    directions = np.array([v.direction for v in plan.viewpoints])
+    return verify_coverage(
+        mesh,
+        positions,
+        directions,
+        camera,
+        caster,
+        max_incidence_rad=math.radians(plan.settings.max_incidence_deg),
+        density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
+        seed=verification_seed(plan.settings),
+    ).covered

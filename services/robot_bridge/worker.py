@@ -1,0 +1,148 @@
+"""The robot bridge on the bus: leases execute tasks and drives the cell through each plan.
+
+One bridge is one cell: it runs one job at a time (the worker loop leases one task at a time)
+and keeps its journal of done steps in its state directory, so a bridge that is killed and
+restarted, or handed the task again, resumes without repeating a captured step. Every command,
+acknowledgement, capture and image is published on ``robot/<cell>/...`` (and so recorded by
+the audit trail); progress and captures are also events of the job. A job cancelled mid-run
+stops the arm mid-trajectory; ``robot/<cell>/stop`` pauses the cell mid-trajectory and
+``robot/<cell>/resume`` finishes the interrupted move and goes on.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from common.bus import Bus
+from common.errors import ExecutionCancelledError
+from common.execution import CaptureRecord
+from common.wire import Event, JobStatus, StatusRequest, TaskLease
+from common.worker import Compute, TaskResult, Worker, WorkerConfig, run_worker
+
+__all__ = ["STAGES", "BridgeConfig", "main"]
+
+log = logging.getLogger("vantage.robot_bridge")
+
+STAGES = ("execute",)
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Settings of one robot bridge (one cell)."""
+
+    worker: WorkerConfig
+    #: Name of the cell on the bus (``robot/<cell>/...``).
+    cell: str = "cell-0"
+    #: Journal and images: ``<state_dir>/journal.sqlite``, ``<state_dir>/images/<job>/``.
+    state_dir: Path = Path(".vantage/robot")
+    #: Simulated seconds per wall-clock second (``inf``: motion takes no wall time).
+    speedup: float = 20.0
+
+
+def main(config: BridgeConfig) -> int:
+    """Serve execute tasks until SIGTERM; a step in progress is finished first."""
+    return run_worker(config.worker, factory=lambda bus, worker: _bridge(config, bus, worker))
+
+
+def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
+    """The execute task's compute function, bound to this cell's hardware and bus."""
+    from common.signals import shutdown_event
+    from services.robot_bridge.cell import HOME_Q
+    from services.robot_bridge.execution import Executor, Hardware
+    from services.robot_bridge.journal import Journal
+    from services.robot_bridge.run import execute_job, make_hardware
+
+    hardware: Hardware = make_hardware(HOME_Q, speedup=config.speedup)
+    journal = Journal(config.state_dir)
+    keys = bus.keys
+
+    def emit(message: BaseModel) -> None:
+        channel = {"RobotCommand": "command", "RobotAck": "ack", "CaptureRecord": "capture"}[
+            type(message).__name__
+        ]
+        bus.put(keys.robot(config.cell, channel), message.model_dump_json().encode())
+
+    def emit_image(capture: CaptureRecord, png: bytes) -> None:
+        stamp = {"sec": capture.time_ns // 10**9, "nsec": capture.time_ns % 10**9}
+        image = {
+            "timestamp": stamp,
+            "frame_id": "camera",
+            "data": base64.b64encode(png).decode(),
+            "format": "png",
+        }
+        bus.put(keys.robot(config.cell, "image"), json.dumps(image).encode())
+        bus.put(keys.robot(config.cell, "tf"), json.dumps(_camera_tf(capture, stamp)).encode())
+        _event(capture.job_id, "captured", done=capture.step + 1, detail=capture.image)
+
+    def _event(job_id: str, kind: str, **fields: Any) -> None:
+        event = Event(
+            job_id=job_id,
+            kind=kind,  # type: ignore[arg-type]
+            stage="execute",
+            shard=0,
+            worker_id=worker.worker_id,
+            time_ns=time.time_ns(),
+            **fields,
+        )
+        bus.put(keys.events(job_id), event.to_bytes())
+
+    executor = Executor(
+        hardware,
+        journal,
+        config.state_dir / "images",
+        emit=emit,
+        emit_image=emit_image,
+    )
+
+    def on_event(_: str, payload: bytes) -> None:
+        event = Event.model_validate_json(payload)
+        if event.kind == "job_cancelled":
+            log.warning("job %s cancelled: stopping the arm", event.job_id)
+            executor.cancel()
+
+    bus.subscribe(keys.robot(config.cell, "stop"), lambda *_: executor.pause())
+    bus.subscribe(keys.robot(config.cell, "resume"), lambda *_: executor.resume())
+
+    def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
+        # the job's own events only while it runs: a cancel stops the arm at once
+        unsubscribe = bus.subscribe(keys.events(task.job_id), on_event)
+        try:
+            status = bus.request(keys.status, StatusRequest(job_id=task.job_id), JobStatus)
+            if status.state != "running":  # cancelled before the subscription was in place
+                raise ExecutionCancelledError(task.job_id, 0, f"the job is {status.state}")
+            return execute_job(
+                task,
+                fetch,
+                executor,
+                progress=lambda done, total: _event(
+                    task.job_id, "progress", done=done, total=total
+                ),
+                shutting_down=shutdown_event(),
+            )
+        finally:
+            unsubscribe()
+
+    return compute
+
+
+def _camera_tf(capture: CaptureRecord, stamp: dict[str, int]) -> dict[str, Any]:
+    """`foxglove.FrameTransform` part → camera optical frame at a capture."""
+    from vantage.scene import optical_quaternion
+
+    x, y, z, w = optical_quaternion(capture.direction, capture.up)
+    return {
+        "timestamp": stamp,
+        "parent_frame_id": "part",
+        "child_frame_id": "camera",
+        "translation": dict(zip("xyz", capture.position, strict=True)),
+        "rotation": {"x": x, "y": y, "z": z, "w": w},
+    }

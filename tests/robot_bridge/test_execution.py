@@ -1,0 +1,182 @@
+"""The executor on the simulated cell: journal, dedup by (job, step), cancel, pause, shutdown."""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.camera import CameraModel
+from common.errors import ExecutionCancelledError, ExecutionInterruptedError
+from common.execution import CaptureRecord, RobotAck, RobotCommand
+from common.models import Viewpoint
+from common.raycast import RayCaster
+from services.robot_bridge.cell import HOME_Q, Cell, camera_pose, reachability
+from services.robot_bridge.drivers import Shot
+from services.robot_bridge.execution import Executor, Program, ProgramStep
+from services.robot_bridge.journal import Journal
+from services.robot_bridge.run import make_hardware, segment_lighting
+from vantage.shapes import hollow_cylinder
+
+CAMERA = CameraModel.preset("paper")
+RADIUS_M, HEIGHT_M = 0.0375, 0.05
+
+
+@pytest.fixture(scope="module")
+def part():
+    mesh = hollow_cylinder()
+    return mesh, RayCaster.for_mesh(mesh)
+
+
+def _outer_wall_views(n: int) -> list[Viewpoint]:
+    """Views of the cylinder's outer wall at mid-height, one stand-off out, spread in azimuth."""
+    views = []
+    for i, theta in enumerate(np.linspace(0.6 * math.pi, 0.9 * math.pi, n)):  # in reach
+        out = np.array([math.cos(theta), math.sin(theta), 0.0])
+        centre = RADIUS_M * out + np.array([0, 0, HEIGHT_M / 2])
+        views.append(
+            Viewpoint(
+                id=i,
+                position=tuple(centre + CAMERA.standoff_m * out),
+                direction=tuple(-out),
+                up=(0.0, 0.0, 1.0),
+                focus_distance=CAMERA.standoff_m,
+                region="front",
+                order=i,
+                planar_patch=0,
+                points=10,
+            )
+        )
+    return views
+
+
+def _program(part, views: list[Viewpoint], cell: Cell) -> Program:
+    mesh, caster = part
+    reach = reachability(cell, views)
+    assert reach.reachable.all()
+    ring = make_hardware(HOME_Q, speedup=math.inf).lights.ring  # type: ignore[attr-defined]
+    return Program(
+        tuple(
+            ProgramStep(
+                step=i,
+                viewpoint_id=v.id,
+                q=reach.q[i],
+                turntable_rad=float(reach.angle_rad[i]),
+                camera_in_part=camera_pose(v.position, v.direction, v.up),
+                levels=segment_lighting(mesh, caster, CAMERA, ring, v),
+            )
+            for i, v in enumerate(views)
+        )
+    )
+
+
+class _Cell:
+    """The simulated cell with its executor, and everything it announced."""
+
+    def __init__(self, part, state: Path, *, speedup: float, cell: Cell) -> None:
+        mesh, caster = part
+        self.hardware = make_hardware(HOME_Q, speedup=speedup)
+        self.hardware.camera.load(mesh, caster, CAMERA, cell, 96)  # type: ignore[attr-defined]
+        self.messages: list[object] = []
+        self.images: list[tuple[CaptureRecord, bytes]] = []
+        self.journal = Journal(state)
+        self.executor = Executor(
+            self.hardware,
+            self.journal,
+            state / "images",
+            emit=self.messages.append,
+            emit_image=lambda c, png: self.images.append((c, png)),
+        )
+
+    def run(self, program: Program, **kwargs: object):
+        return self.executor.run("job-1", program, imaged=_in_focus_pixels, **kwargs)
+
+    def commands(self, kind: str) -> list[RobotCommand]:
+        return [m for m in self.messages if isinstance(m, RobotCommand) and m.command == kind]
+
+
+def _in_focus_pixels(shot: Shot, step: ProgramStep) -> np.ndarray:
+    """Stand-in for the verification points a shot shows: its in-focus pixel indices."""
+    assert shot.geometry is not None
+    return np.flatnonzero(shot.geometry.in_focus.ravel()).astype(np.int64)
+
+
+def test_a_program_runs_and_a_second_run_repeats_nothing(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(4), cell)
+    first = _Cell(part, tmp_path, speedup=math.inf, cell=cell)
+    reports, covered = first.run(program)
+    assert [r.step for r in reports] == [0, 1, 2, 3] and not any(r.resumed for r in reports)
+    assert len(first.commands("moveJ")) == 4 and len(first.commands("capture")) == 4
+    assert all(len(ids) > 0 for ids in covered.values())  # every capture shows surface in focus
+    for capture, png in first.images:
+        assert (tmp_path / "images" / "job-1" / capture.image).read_bytes() == png
+        assert capture.in_focus_share > 0.5  # the wall fills the view, in focus
+        np.testing.assert_allclose(
+            capture.q, program.steps[capture.step].q, atol=1e-9
+        )  # the arm was where the program said
+    first.journal.close()
+
+    again = _Cell(part, tmp_path, speedup=math.inf, cell=cell)  # a restarted bridge
+    reports, covered_again = again.run(program)
+    assert all(r.resumed for r in reports) and again.messages == []
+    assert again.hardware.robot.moving_s == 0.0  # type: ignore[attr-defined]
+    assert all(np.array_equal(covered[s], covered_again[s]) for s in covered)
+
+
+def test_shutdown_stops_between_steps_and_the_rest_resumes(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(3), cell)
+    stopping = threading.Event()
+    first = _Cell(part, tmp_path, speedup=math.inf, cell=cell)
+    with pytest.raises(ExecutionInterruptedError, match="step 1"):
+        first.run(program, shutting_down=stopping, on_step=lambda done, total: stopping.set())
+    assert len(first.images) == 1
+    first.journal.close()
+
+    second = _Cell(part, tmp_path, speedup=math.inf, cell=cell)
+    reports, _ = second.run(program)
+    assert [r.resumed for r in reports] == [True, False, False]
+    assert sorted(c.step for c, _ in first.images + second.images) == [0, 1, 2]
+
+
+def test_cancel_stops_the_arm_mid_trajectory(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(2), cell)
+    slow = _Cell(part, tmp_path, speedup=1.0, cell=cell)  # real time: the first move takes ~2 s
+    threading.Timer(0.5, slow.executor.cancel).start()
+    with pytest.raises(ExecutionCancelledError, match="cancelled"):
+        slow.run(program)
+    q = np.array(slow.hardware.robot.getActualQ())
+    target = program.steps[0].q
+    assert not np.allclose(q, HOME_Q) and not np.allclose(q, target)  # halted on the way
+    acks = [m for m in slow.messages if isinstance(m, RobotAck) and m.command == "moveJ"]
+    assert len(acks) == 1 and not acks[0].ok and acks[0].detail == "stopped mid-trajectory"
+    assert slow.images == [] and slow.journal.done("job-1") == {}
+
+
+def test_pause_holds_mid_trajectory_and_resume_finishes_the_move(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(1), cell)
+    slow = _Cell(part, tmp_path, speedup=1.0, cell=cell)
+    held: list[list[float]] = []
+
+    def pause_then_resume() -> None:
+        slow.executor.pause()
+        threading.Event().wait(0.1)  # the simulation notices a stop within one 10 ms tick
+        held.append(slow.hardware.robot.getActualQ())
+        threading.Event().wait(0.3)
+        held.append(slow.hardware.robot.getActualQ())  # still there: paused
+        slow.executor.resume()
+
+    threading.Timer(0.5, pause_then_resume).start()
+    reports, _ = slow.run(program)
+    assert len(reports) == 1 and not reports[0].resumed
+    np.testing.assert_allclose(held[0], held[1], atol=1e-12)
+    assert not np.allclose(held[0], program.steps[0].q)
+    acks = [m for m in slow.messages if isinstance(m, RobotAck) and m.command == "moveJ"]
+    assert [a.ok for a in acks] == [False, True]
+    np.testing.assert_allclose(slow.hardware.robot.getActualQ(), program.steps[0].q, atol=1e-12)
