@@ -19,6 +19,7 @@ def test_local_toml_gives_the_documented_group() -> None:
     group = LocalCluster(GroupSpec.from_toml(LOCAL, segmenters=3, port=9000))
     assert sorted(group.children) == [
         "dispatcher",
+        "robot-0",
         "router",
         "segmenter-0",
         "segmenter-1",
@@ -28,6 +29,10 @@ def test_local_toml_gives_the_documented_group() -> None:
     argv = group.children["segmenter-2"].argv
     assert argv[argv.index("--connect") + 1] == "tcp/127.0.0.1:9000"
     assert argv[argv.index("--heartbeat-s") + 1] == "1"
+    bridge = group.children["robot-0"].argv
+    assert bridge[bridge.index("--cell") + 1] == "cell-0"
+    assert bridge[bridge.index("--state-dir") + 1] == str(Path(".vantage/robot/cell-0"))
+    assert (spec.bridges, spec.speedup) == (1, 20.0)
 
 
 def test_unknown_or_remote_keys_are_refused(tmp_path: Path) -> None:

@@ -185,7 +185,7 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     disp.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
 
     worker = sub.add_parser("worker", help="run a stage worker")
-    worker.add_argument("kind", choices=["segmenter", "viewpoint"])
+    worker.add_argument("kind", choices=["segmenter", "viewpoint", "robot_bridge"])
     _add_bus_options(worker)
     worker.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
     worker.add_argument("--worker-id", help="name (default: <kind>-<host>); the pid is appended")
@@ -197,6 +197,20 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     )
     worker.add_argument(
         "--task-delay-ms", type=int, default=0, help="drills only: add this delay to every task"
+    )
+    bridge = worker.add_argument_group("robot_bridge")
+    bridge.add_argument("--cell", default="cell-0", help="cell name on the bus (robot/<cell>/...)")
+    bridge.add_argument(
+        "--state-dir",
+        type=Path,
+        default=Path(".vantage/robot"),
+        help="the cell's journal of done steps and its images",
+    )
+    bridge.add_argument(
+        "--speedup",
+        type=float,
+        default=20.0,
+        help="simulated seconds per second of the simulated cell (inf: instant)",
     )
 
     up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
@@ -215,6 +229,8 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     run.add_argument("--plot", type=Path)
     run.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
     run.add_argument("--quiet", action="store_true")
+    _add_execute_options(run)
+    run.add_argument("--images", type=Path, help="with --execute: copy the captured images here")
 
     submit = sub.add_parser("submit", help="submit a part to a running cluster")
     submit.add_argument("part")
@@ -225,6 +241,7 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     submit.add_argument("--wait", action="store_true", help="follow progress, write the plan")
     submit.add_argument("--out", type=Path, default=Path("plan.json"))
     submit.add_argument("--quiet", action="store_true")
+    _add_execute_options(submit)
 
     for name, text in (
         ("status", "show a job's state"),
@@ -313,6 +330,28 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
 
 
+def _add_execute_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("execution on the cell")
+    group.add_argument(
+        "--execute", action="store_true", help="drive the plan on the (simulated) UR5e cell"
+    )
+    group.add_argument(
+        "--order",
+        choices=["paper", "tsp"],
+        default="paper",
+        help="visiting order: the plan's regions, or the shortest joint-space tour",
+    )
+    group.add_argument(
+        "--turntable-stops", type=int, default=8, help="turntable angles to try (1: none)"
+    )
+    group.add_argument("--image-px", type=int, default=256, help="simulated image side (px)")
+    group.add_argument(
+        "--execution",
+        type=Path,
+        help="where the execution report goes (default: execution.json beside --out)",
+    )
+
+
 def _add_group_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", type=Path, help="launch config (see deploy/local.toml); options given here win"
@@ -331,6 +370,18 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="every process records its bus traffic to MCAP files here",
+    )
+    parser.add_argument(
+        "--robot-dir",
+        type=Path,
+        default=None,
+        help="the robot bridge's journal and images (default: a temporary directory for run)",
+    )
+    parser.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        help="simulated cell seconds per second (default: 20)",
     )
 
 

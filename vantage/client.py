@@ -20,6 +20,7 @@ from collections.abc import Callable
 from common.bus import Bus
 from common.camera import CameraModel
 from common.errors import VantageError
+from common.execution import ExecuteSettings
 from common.models import PlanSettings
 from common.wire import (
     Ack,
@@ -81,8 +82,12 @@ class Client:
         *,
         repair: bool = False,
         idempotency_key: str | None = None,
+        execute: ExecuteSettings | None = None,
     ) -> SubmitReply:
-        """Submit a part for planning; the same idempotency key returns the same job."""
+        """Submit a part for planning (and, with ``execute``, for execution on the cell).
+
+        The same idempotency key returns the same job.
+        """
         self._follow_events()
         request = SubmitRequest(
             idempotency_key=idempotency_key,
@@ -93,6 +98,7 @@ class Client:
             camera=camera,
             settings=settings or PlanSettings(),
             repair=repair,
+            execute=execute,
         )
         return self.bus.request(self.keys.submit, request, SubmitReply, timeout_s=60.0)
 
@@ -101,9 +107,13 @@ class Client:
 
     def result(self, job_id: str) -> str:
         """The plan JSON of a done job (raises `WireError` otherwise)."""
+        return self.results(job_id).plan_json
+
+    def results(self, job_id: str) -> ResultReply:
+        """The plan and, if the job executed it, the execution report of a done job."""
         return self.bus.request(
             self.keys.result, StatusRequest(job_id=job_id), ResultReply, timeout_s=30.0
-        ).plan_json
+        )
 
     def cancel(self, job_id: str) -> None:
         self.bus.request(self.keys.cancel, CancelRequest(job_id=job_id), Ack)

@@ -49,6 +49,12 @@ class GroupSpec:
     #: Extra arguments for every segmenter (e.g. drills: ``--task-delay-ms``).
     segmenter_args: tuple[str, ...] = ()
     log_dir: Path | None = None
+    #: Robot bridges (simulated cells) to start; each executes one job's plan at a time.
+    bridges: int = 1
+    #: Bridge ``i`` keeps its journal and images in ``<robot_dir>/cell-<i>``.
+    robot_dir: Path = Path(".vantage/robot")
+    #: Simulated cell seconds per wall-clock second.
+    speedup: float = 20.0
 
     @property
     def endpoint(self) -> str:
@@ -69,6 +75,9 @@ class GroupSpec:
             "lease_ttl_s",
             "heartbeat_s",
             "max_attempts",
+            "robot_bridge",
+            "robot_dir",
+            "speedup",
         }
         unknown = set(raw) - known
         if unknown:
@@ -89,6 +98,12 @@ class GroupSpec:
             fields["data_dir"] = Path(raw["data_dir"])
         if "viewpoint" in raw:
             fields["viewpoints"] = raw["viewpoint"]
+        if "robot_bridge" in raw:
+            fields["bridges"] = raw["robot_bridge"]
+        if "robot_dir" in raw:
+            fields["robot_dir"] = Path(raw["robot_dir"])
+        if "speedup" in raw:
+            fields["speedup"] = float(raw["speedup"])
         fields.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**fields)  # type: ignore[arg-type]
 
@@ -149,6 +164,25 @@ class LocalCluster:
                 f"viewpoint-{i}",
                 ["worker", "viewpoint", *connect, *beat, *audit, "--worker-id", f"viewpoint-{i}"],
             )
+        for i in range(s.bridges):
+            self._add(
+                f"robot-{i}",
+                [
+                    "worker",
+                    "robot_bridge",
+                    *connect,
+                    *beat,
+                    *audit,
+                    "--worker-id",
+                    f"robot-{i}",
+                    "--cell",
+                    f"cell-{i}",
+                    "--state-dir",
+                    str(s.robot_dir / f"cell-{i}"),
+                    "--speedup",
+                    str(s.speedup),
+                ],
+            )
 
     def _add(self, name: str, args: list[str]) -> None:
         self.children[name] = _Child(name, [sys.executable, "-m", "vantage.cli", *args])
@@ -207,7 +241,7 @@ class LocalCluster:
         self._stopping.set()
         if self._supervisor.is_alive():
             self._supervisor.join()
-        order = [n for n in self.children if n.startswith(("segmenter", "viewpoint"))]
+        order = [n for n in self.children if n.startswith(("segmenter", "viewpoint", "robot"))]
         for group in (order, ["dispatcher"], ["router"]):
             procs = [self.children[n].process for n in group if self.children[n].process]
             for p in procs:

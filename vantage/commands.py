@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import json
 import logging
+import shutil
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -18,9 +19,10 @@ import numpy as np
 from common.bus import DEFAULT_ENDPOINT, BusConfig, open_bus
 from common.errors import VantageError
 from common.models import Plan
-from common.wire import Event, WireError
+from common.wire import Event, ResultReply, WireError
 
 if TYPE_CHECKING:
+    from common.execution import ExecuteSettings
     from vantage.cluster import GroupSpec
 
 __all__ = ["run", "write_plan"]
@@ -93,22 +95,36 @@ def _worker(args: argparse.Namespace) -> int:
 
     if args.kind == "segmenter":
         from services.segmenter.worker import STAGES, main
-    else:
+    elif args.kind == "viewpoint":
         from services.viewpoint.worker import STAGES, main
-    return main(
-        WorkerConfig(
-            bus=_bus(args),
-            kind=args.kind,
-            stages=STAGES,
-            worker_id=args.worker_id or default_worker_id(args.kind),
-            task_delay_ms=args.task_delay_ms,
-            heartbeat_s=args.heartbeat_s,
-            audit_dir=args.audit_dir,
-        )
+    else:
+        from services.robot_bridge.worker import STAGES
+    config = WorkerConfig(
+        bus=_bus(args),
+        kind=args.kind,
+        stages=STAGES,
+        worker_id=args.worker_id or default_worker_id(args.kind),
+        task_delay_ms=args.task_delay_ms,
+        heartbeat_s=args.heartbeat_s,
+        audit_dir=args.audit_dir,
     )
+    if args.kind == "robot_bridge":
+        from services.robot_bridge.worker import BridgeConfig
+        from services.robot_bridge.worker import main as bridge_main
+
+        return bridge_main(
+            BridgeConfig(config, cell=args.cell, state_dir=args.state_dir, speedup=args.speedup)
+        )
+    return main(config)
 
 
-def _group_spec(args: argparse.Namespace, *, port: int | None, data_dir: Path | None) -> GroupSpec:
+def _group_spec(
+    args: argparse.Namespace,
+    *,
+    port: int | None,
+    data_dir: Path | None,
+    robot_dir: Path | None = None,
+) -> GroupSpec:
     """The group to start: the --config file (if any), then the command-line options."""
     from vantage.cluster import GroupSpec
 
@@ -118,6 +134,8 @@ def _group_spec(args: argparse.Namespace, *, port: int | None, data_dir: Path | 
         "data_dir": data_dir,
         "segmenters": args.segmenters,
         "audit_dir": args.audit_dir,
+        "robot_dir": robot_dir,
+        "speedup": args.speedup,
     }
     if args.config is not None:
         return GroupSpec.from_toml(args.config, **overrides)
@@ -128,7 +146,7 @@ def _up(args: argparse.Namespace) -> int:
     from common.signals import wait_for_shutdown
     from vantage.cluster import LocalCluster
 
-    spec = _group_spec(args, port=args.port, data_dir=args.data_dir)
+    spec = _group_spec(args, port=args.port, data_dir=args.data_dir, robot_dir=args.robot_dir)
     with LocalCluster(spec):
         print(
             f"cluster up on {spec.endpoint}, namespace {spec.namespace}, "
@@ -153,27 +171,87 @@ def _settings(args: argparse.Namespace) -> object:
     )
 
 
+def _execute_settings(args: argparse.Namespace) -> ExecuteSettings | None:
+    from common.execution import ExecuteSettings
+
+    if not args.execute:
+        return None
+    return ExecuteSettings(
+        order=args.order, turntable_stops=args.turntable_stops, image_px=args.image_px
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
     from vantage.cluster import LocalCluster, free_port
 
     with contextlib.ExitStack() as stack:
-        data_dir = args.data_dir or Path(
-            stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-queue-"))
+
+        def scratch(prefix: str) -> Path:
+            return Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=prefix)))
+
+        data_dir = args.data_dir or scratch("vantage-queue-")
+        robot_dir = args.robot_dir or scratch("vantage-robot-")
+        spec = _group_spec(
+            args, port=args.port or free_port(), data_dir=data_dir, robot_dir=robot_dir
         )
-        spec = _group_spec(args, port=args.port or free_port(), data_dir=data_dir)
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
-        plan_json = _submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
+        result = _submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
+        if result.execution_json is not None and args.images is not None:
+            _copy_images(robot_dir, result.job_id, args.images)
     write_plan(
-        plan_json, args.out, plot=args.plot, scene=args.scene, part=args.part, units=args.units
+        result.plan_json,
+        args.out,
+        plot=args.plot,
+        scene=args.scene,
+        part=args.part,
+        units=args.units,
     )
+    _write_execution(result.execution_json, args)
     return 0
+
+
+def _copy_images(robot_dir: Path, job_id: str, target: Path) -> None:
+    """Copy a job's captured images out of the bridges' state directories."""
+    target.mkdir(parents=True, exist_ok=True)
+    for png in sorted(robot_dir.glob(f"cell-*/images/{job_id}/*.png")):
+        shutil.copy2(png, target / png.name)
+
+
+def _write_execution(execution_json: str | None, args: argparse.Namespace) -> None:
+    """Write the execution report and print what it says."""
+    if execution_json is None:
+        return
+    from common.execution import ExecutionReport
+
+    report = ExecutionReport.model_validate_json(execution_json)
+    path = args.execution or args.out.with_name("execution.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(execution_json)
+    print(
+        f"executed {len(report.steps)} viewpoints ({report.settings.order} order): "
+        f"cycle time {report.cycle_time_paper_s:.1f} s in the plan's order, "
+        f"{report.cycle_time_tsp_s:.1f} s in the shortest tour; "
+        f"the images show {100 * report.executed_coverage:.2f} % of the part in focus and "
+        f"{100 * report.planned_captured:.2f} % of what the plan covers "
+        f"(plan: {100 * report.planned_coverage:.2f} %)"
+    )
+    if report.unreachable:
+        share = sum(u.surface_share for u in report.unreachable)
+        print(
+            f"{len(report.unreachable)} viewpoints not taken ({100 * share:.2f} % of the "
+            "surface), each with its reason in the report; the first:"
+        )
+    for u in report.unreachable[:5]:
+        print(f"  viewpoint {u.viewpoint_id} ({100 * u.surface_share:.2f} %): {u.reason}")
+    print(f"execution report: {path}")
 
 
 def _submit(args: argparse.Namespace) -> int:
     if args.wait:
-        plan_json = _submit_and_wait(args, _bus(args), key=args.idempotency_key)
-        write_plan(plan_json, args.out)
+        result = _submit_and_wait(args, _bus(args), key=args.idempotency_key)
+        write_plan(result.plan_json, args.out)
+        _write_execution(result.execution_json, args)
         return 0
     from common.camera import load_camera
     from vantage.client import Client
@@ -186,6 +264,7 @@ def _submit(args: argparse.Namespace) -> int:
             _settings(args),
             repair=args.repair,  # type: ignore[arg-type]
             idempotency_key=args.idempotency_key,
+            execute=_execute_settings(args),
         )
     print(reply.job_id + (" (existing job for this idempotency key)" if reply.duplicate else ""))
     return 0
@@ -196,7 +275,7 @@ def _submit_and_wait(
     bus_config: BusConfig,
     key: str | None,
     audit_dir: Path | None = None,
-) -> str:
+) -> ResultReply:
     from common.audit import AuditRecorder
     from common.camera import load_camera
     from vantage.client import Client
@@ -216,11 +295,12 @@ def _submit_and_wait(
             _settings(args),  # type: ignore[arg-type]
             repair=args.repair,
             idempotency_key=key,
+            execute=_execute_settings(args),
         ).job_id
         print(f"job {job}", file=sys.stderr)
         with _event_progress(source.name, enabled=not args.quiet) as on_event:
             client.wait(job, on_event=on_event)
-        return client.result(job)
+        return client.results(job)
 
 
 @contextlib.contextmanager
@@ -340,8 +420,10 @@ def _result(args: argparse.Namespace) -> int:
     from vantage.client import Client
 
     with open_bus(_bus(args)) as bus:
-        plan_json = Client(bus).result(args.job_id)
-    write_plan(plan_json, args.out)
+        result = Client(bus).results(args.job_id)
+    write_plan(result.plan_json, args.out)
+    args.execution = None
+    _write_execution(result.execution_json, args)
     return 0
 
 

@@ -79,6 +79,9 @@ def test_local_toml() -> None:
         "lease_ttl_s": 5,
         "heartbeat_s": 1,
         "max_attempts": 3,
+        "robot_bridge": 1,
+        "robot_dir": ".vantage/robot",
+        "speedup": 20,
     }
     assert local["heartbeat_s"] < local["lease_ttl_s"]
 
@@ -89,6 +92,7 @@ def test_systemd_has_the_units() -> None:
         "vantage-dispatcher.service",
         "vantage-segmenter@.service",
         "vantage-viewpoint.service",
+        "vantage-robot-bridge@.service",
     }
 
 
@@ -128,3 +132,7 @@ def test_worker_units_run_their_stage() -> None:
     view = _unit(DEPLOY / "systemd" / "vantage-viewpoint.service")["Service"]["ExecStart"]
     assert " worker segmenter " in seg
     assert " worker viewpoint " in view
+    bridge = _unit(DEPLOY / "systemd" / "vantage-robot-bridge@.service")["Service"]
+    assert " worker robot_bridge " in bridge["ExecStart"]
+    assert "--state-dir /var/lib/vantage/robot/%i" in bridge["ExecStart"]
+    assert bridge["StateDirectory"] == "vantage/robot/%i"
