@@ -3,24 +3,29 @@
 Frames (all homogeneous 4×4 transforms, metres and radians):
 
 * *Base*: the robot base frame of :mod:`services.robot_bridge.kinematics`.
-* *Part*: the frame a plan's viewpoints are given in. ``base→part = fixture · Rz(angle)``: the
-  turntable, if any, turns the part about the fixture's z axis by ``angle``.
+* *Fixture*: the top centre of the pedestal the part rests on, z up along the turntable axis;
+  ``base→fixture = Cell.fixture`` at turntable angle 0.
+* *Part*: the frame a plan's viewpoints are given in. ``base→part = fixture · Rz(angle) · seat``:
+  the turntable, if any, turns the fixture and the part about the fixture's z axis by ``angle``,
+  and the :class:`Setup`'s ``seat`` places the part on the fixture (identity: upright, as
+  planned; :meth:`Setup.flipped`: turned over onto its top face).
 * *Flange*: the robot flange (``tool0``).
 * *Camera*: the camera's optical frame, OpenCV convention: z along the optical axis (camera
   toward the part), x to the right of the image and y down it. ``flange→camera = hand_eye``.
 
 :func:`reachability` answers, for every viewpoint of a plan, whether the arm can put the camera
-there, at which turntable angle, and with which joint vector. It checks kinematic reach and joint
-limits, and, given a :class:`~.collision.CollisionScene`, collisions of the arm and camera with
-the part, its fixture, the table and the arm itself at the viewpoint (not along the moves between
-viewpoints: see :meth:`~.collision.CollisionScene.check_path`). The camera cable is not modelled.
+there, in which setup, at which turntable angle, and with which joint vector. It checks
+kinematic reach and joint limits, and, given a :class:`~.collision.CollisionScene`, collisions
+of the arm and camera with the part, its fixture, the table and the arm itself at the viewpoint
+(not along the moves between viewpoints: see :meth:`~.collision.CollisionScene.check_path`).
+The camera cable is not modelled.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -38,12 +43,15 @@ if TYPE_CHECKING:
     from services.robot_bridge.collision import CollisionScene
 
 __all__ = [
+    "DEFAULT_FIXTURE_M",
     "HOME_Q",
     "Cell",
     "Reach",
+    "Setup",
     "camera_pose",
     "flange_targets",
     "reachability",
+    "rot_x",
     "rot_z",
 ]
 
@@ -59,23 +67,33 @@ def _default_hand_eye() -> FloatArray:
     return t
 
 
+#: Default fixture position (m) in the base: a pedestal whose top is 0.30 m above the table,
+#: 0.45 m out along base x. Chosen by measurement (hollow cylinder and the six paper parts, 8
+#: turntable stops, collisions checked): raising the part from 0.05 m cuts their mean unreachable
+#: surface from 41 % to 17 % (the low side views no longer put forearm and wrist into the
+#: table); 0.35 m gains 1.4 points more but sits on the edge where the top views fall out of
+#: reach (0.40 m, or 0.35 m at 0.50 m out), while 0.30 m stays on the plateau from 0.35 m to
+#: 0.55 m out and 0.05 m higher. What remains is mostly the bottom faces: see Cell.with_flip.
+DEFAULT_FIXTURE_M: tuple[float, float, float] = (0.45, 0.0, 0.30)
+
+
 def _default_fixture() -> FloatArray:
     t = np.eye(4)
-    t[:3, 3] = (0.45, 0.0, 0.05)
+    t[:3, 3] = DEFAULT_FIXTURE_M
     return t
 
 
 def _check_transform(t: ArrayLike, name: str) -> FloatArray:
     t = np.array(t, dtype=float)
     if t.shape != (4, 4) or not np.all(np.isfinite(t)):
-        raise ValueError(f"Cell.{name} must be a finite 4×4 transform, got shape {t.shape}")
+        raise ValueError(f"{name} must be a finite 4×4 transform, got shape {t.shape}")
     r = t[:3, :3]
     if (
         not np.allclose(r.T @ r, np.eye(3), atol=1e-9)
         or np.linalg.det(r) <= 0
         or not np.allclose(t[3], (0, 0, 0, 1))
     ):
-        raise ValueError(f"Cell.{name} must be a rigid transform (orthonormal, det +1)")
+        raise ValueError(f"{name} must be a rigid transform (orthonormal, det +1)")
     t.setflags(write=False)
     return t
 
@@ -90,11 +108,70 @@ def rot_z(angle: ArrayLike) -> FloatArray:
     return t
 
 
+def rot_x(angle: float) -> FloatArray:
+    """Homogeneous rotation about x by ``angle`` (rad), shape (4, 4)."""
+    c, s = math.cos(angle), math.sin(angle)
+    t = np.eye(4)
+    t[1, 1], t[1, 2], t[2, 1], t[2, 2] = c, -s, s, c
+    return t
+
+
 def _rigid_inverse(t: FloatArray) -> FloatArray:
     out = np.eye(4)
     out[:3, :3] = t[:3, :3].T
     out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """One placement of the part on the fixture.
+
+    Attributes
+    ----------
+    name : str
+        E.g. ``"upright"`` or ``"flipped"``; used in reports and reasons.
+    seat : ndarray, shape (4, 4)
+        Fixture frame → part frame (metres), rigid.
+    """
+
+    name: str
+    seat: FloatArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "seat", _check_transform(self.seat, "Setup.seat"))
+
+    @classmethod
+    def upright(cls) -> Setup:
+        """The part as planned: its frame is the fixture frame (it stands on z = 0)."""
+        return cls("upright", np.eye(4))
+
+    @classmethod
+    def flipped(cls, part_height_m: float) -> Setup:
+        """The part turned over by π about the fixture's x axis, resting on its top face.
+
+        ``seat = Tz(part_height_m) · Rx(π)``: part-frame z = ``part_height_m`` lands on the
+        fixture top (z = 0) and the part's z = 0 face ends up ``part_height_m`` above it, facing
+        up. Part y is mirrored (y → −y); x is kept.
+
+        Parameters
+        ----------
+        part_height_m : float
+            Part-frame z (m) of the face it now rests on: the top of its bounding box, which is
+            its height for a part standing on z = 0.
+        """
+        if not (math.isfinite(part_height_m) and part_height_m > 0):
+            raise ValueError(
+                f"part_height_m must be a positive height in metres, got {part_height_m}: "
+                "pass the part's top z (mesh.bounds[1, 2])"
+            )
+        seat = rot_x(math.pi)
+        seat[2, 3] = part_height_m
+        return cls("flipped", seat)
+
+
+def _default_setups() -> tuple[Setup, ...]:
+    return (Setup.upright(),)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,27 +184,40 @@ class Cell:
         Flange → camera optical frame. Default: optical centre 0.10 m along flange z, optical
         axis along flange z, image x along flange x.
     fixture : ndarray, shape (4, 4)
-        Base → part frame with the turntable at angle 0. Default: part origin at
-        (0.45, 0.0, 0.05) m in the base, axes parallel to the base's.
+        Base → fixture frame (the pedestal's top centre) with the turntable at angle 0. Default:
+        :data:`DEFAULT_FIXTURE_M`, (0.45, 0.0, 0.30) m in the base, axes parallel to the
+        base's: a 0.30 m pedestal, so the forearm and wrist clear the table on low side views
+        (measured over the paper's parts, 8 turntable stops, collisions checked).
     turntable_angles_rad : tuple of float
         Turntable angles to try, in order of preference, turning the part about the fixture's
         z axis. Default ``(0.0,)``: no turntable.
     joint_limits : JointLimits
         Default the UR5e's.
+    setups : tuple of Setup
+        Placements of the part on the fixture, in order of preference. Default
+        ``(Setup.upright(),)``; :meth:`with_flip` adds the flipped one.
     """
 
     hand_eye: FloatArray = field(default_factory=_default_hand_eye)
     fixture: FloatArray = field(default_factory=_default_fixture)
     turntable_angles_rad: tuple[float, ...] = (0.0,)
     joint_limits: JointLimits = field(default_factory=JointLimits.ur5e)
+    setups: tuple[Setup, ...] = field(default_factory=_default_setups)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hand_eye", _check_transform(self.hand_eye, "hand_eye"))
-        object.__setattr__(self, "fixture", _check_transform(self.fixture, "fixture"))
+        object.__setattr__(self, "hand_eye", _check_transform(self.hand_eye, "Cell.hand_eye"))
+        object.__setattr__(self, "fixture", _check_transform(self.fixture, "Cell.fixture"))
         angles = tuple(float(a) for a in self.turntable_angles_rad)
         if not angles or not all(math.isfinite(a) for a in angles):
             raise ValueError("Cell.turntable_angles_rad must be a non-empty tuple of finite angles")
         object.__setattr__(self, "turntable_angles_rad", angles)
+        setups = tuple(self.setups)
+        if not setups or not all(isinstance(u, Setup) for u in setups):
+            raise ValueError("Cell.setups must be a non-empty tuple of Setup")
+        names = [u.name for u in setups]
+        if len(set(names)) != len(names):
+            raise ValueError(f"Cell.setups must have distinct names, got {names}")
+        object.__setattr__(self, "setups", setups)
 
     @classmethod
     def with_turntable(cls, n: int, **kwargs: object) -> Cell:
@@ -136,6 +226,28 @@ class Cell:
             raise ValueError(f"n must be at least 1, got {n}")
         angles = tuple(2 * math.pi * i / n for i in range(n))
         return cls(turntable_angles_rad=angles, **kwargs)  # type: ignore[arg-type]
+
+    def with_flip(self, part_height_m: float) -> Cell:
+        """This cell with :meth:`Setup.flipped` appended to its setups.
+
+        Parameters
+        ----------
+        part_height_m : float
+            Part-frame z (m) of the part's top face, e.g. ``mesh.bounds[1, 2]``.
+        """
+        return replace(self, setups=(*self.setups, Setup.flipped(part_height_m)))
+
+    def base_to_part(self, angle: ArrayLike, setup_index: int = 0) -> FloatArray:
+        """``fixture · Rz(angle) · seat``: base → part frame(s), shape (..., 4, 4).
+
+        Parameters
+        ----------
+        angle : float or array_like, radians
+            Turntable angle(s).
+        setup_index : int
+            Index into :attr:`setups`.
+        """
+        return self.fixture @ rot_z(angle) @ self.setups[setup_index].seat
 
 
 def camera_pose(position: ArrayLike, direction: ArrayLike, up: ArrayLike) -> FloatArray:
@@ -195,10 +307,12 @@ def _camera_poses(viewpoints: Sequence[Viewpoint]) -> FloatArray:
     )
 
 
-def flange_targets(cell: Cell, plan: Plan | Sequence[Viewpoint], angle: float) -> FloatArray:
+def flange_targets(
+    cell: Cell, plan: Plan | Sequence[Viewpoint], angle: float, setup_index: int = 0
+) -> FloatArray:
     """Base → flange poses that put the camera on every viewpoint, turntable at ``angle``.
 
-    ``base→flange = fixture · Rz(angle) · part→camera · hand_eye⁻¹``.
+    ``base→flange = fixture · Rz(angle) · seat · part→camera · hand_eye⁻¹``.
 
     Parameters
     ----------
@@ -207,14 +321,15 @@ def flange_targets(cell: Cell, plan: Plan | Sequence[Viewpoint], angle: float) -
         Viewpoints in the part frame; rows follow ``plan.viewpoints``.
     angle : float
         Turntable angle (rad).
+    setup_index : int
+        Index into ``cell.setups``. Default 0.
 
     Returns
     -------
     ndarray, shape (v, 4, 4)
     """
     cams = _camera_poses(_viewpoints(plan))
-    base_part = cell.fixture @ rot_z(angle)
-    return base_part @ cams @ _rigid_inverse(cell.hand_eye)
+    return cell.base_to_part(angle, setup_index) @ cams @ _rigid_inverse(cell.hand_eye)
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,6 +341,8 @@ class Reach:
     viewpoint_ids : ndarray of int, shape (v,)
     order : ndarray of int, shape (v,)
         Each viewpoint's position in the visiting sequence (``Viewpoint.order``).
+    setup_index : ndarray of int, shape (v,)
+        Index into ``Cell.setups`` of the setup used; −1 if unreachable.
     angle_index : ndarray of int, shape (v,)
         Index into ``Cell.turntable_angles_rad`` of the angle used; −1 if unreachable.
     angle_rad : ndarray, shape (v,)
@@ -235,10 +352,12 @@ class Reach:
     solution_index : ndarray of int, shape (v,)
         Which of the eight IK branches was chosen; −1 if unreachable.
     flange : ndarray, shape (v, 4, 4)
-        Base → flange target at the chosen angle; NaN if unreachable.
+        Base → flange target in the chosen setup at the chosen angle; NaN if unreachable.
     unreachable : tuple of (int, str)
-        ``(viewpoint id, reason)`` of every viewpoint no turntable angle reaches, e.g.
-        ``"out of reach"`` or ``"collision: camera–table at every turntable angle"``.
+        ``(viewpoint id, reason)`` of every viewpoint no setup and turntable angle reaches, e.g.
+        ``"out of reach"`` or ``"collision: camera–table at every turntable angle"``; with
+        several setups each one's reason, ``"upright: … | flipped: …"``, or ``"… in every
+        setup"`` when they agree.
     surface_share : ndarray, shape (v,)
         Each viewpoint's share of the planning sample (``Viewpoint.points`` over
         ``plan.metrics.sample_points``; over the viewpoints' total when given bare viewpoints):
@@ -251,6 +370,7 @@ class Reach:
 
     viewpoint_ids: NDArray[np.intp]
     order: NDArray[np.intp]
+    setup_index: NDArray[np.intp]
     angle_index: NDArray[np.intp]
     angle_rad: FloatArray
     q: FloatArray
@@ -277,15 +397,15 @@ class Reach:
         return int(self.reachable.sum())
 
 
-def _take(sol: IKSolutions, i: int) -> IKSolutions:
-    """The solutions of entry ``i`` along the first batch axis."""
+def _take(sol: IKSolutions, index: tuple[int, ...]) -> IKSolutions:
+    """The solutions of one entry of the leading batch axes."""
     return IKSolutions(
-        q=sol.q[i],
-        valid=sol.valid[i],
-        reachable=sol.reachable[i],
-        reason=sol.reason[i],
-        wrist_singular=sol.wrist_singular[i],
-        shoulder_singular=sol.shoulder_singular[i],
+        q=sol.q[index],
+        valid=sol.valid[index],
+        reachable=sol.reachable[index],
+        reason=sol.reason[index],
+        wrist_singular=sol.wrist_singular[index],
+        shoulder_singular=sol.shoulder_singular[index],
         joint_limits=sol.joint_limits,
     )
 
@@ -298,6 +418,15 @@ def _reason(reasons: Sequence[str], angles: Sequence[float]) -> str:
     for a, r in zip(angles, reasons, strict=True):
         at.setdefault(r, []).append(f"{math.degrees(a):.0f}°")
     return "; ".join(f"{r} at {', '.join(where)}" for r, where in at.items())
+
+
+def _setups_reason(per_setup: Sequence[str], names: Sequence[str]) -> str:
+    """One line for a viewpoint no setup reaches: each setup's reason, or one if they agree."""
+    if len(per_setup) == 1:
+        return per_setup[0]
+    if len(set(per_setup)) == 1:
+        return f"{per_setup[0]} in every setup"
+    return " | ".join(f"{name}: {r}" for name, r in zip(names, per_setup, strict=True))
 
 
 def _surface_share(plan: Plan | Sequence[Viewpoint], vps: Sequence[Viewpoint]) -> FloatArray:
@@ -313,53 +442,73 @@ def reachability(
     *,
     collisions: CollisionScene | None = None,
 ) -> Reach:
-    """Turntable angle and joint vector that reach every viewpoint of a plan.
+    """Setup, turntable angle and joint vector that reach every viewpoint of a plan.
 
     A solution is *feasible* when it reaches the pose within the joint limits and, given
-    ``collisions``, its configuration is collision-free at that turntable angle. Per viewpoint
-    the first turntable angle (in ``cell.turntable_angles_rad`` order) with a feasible solution
-    is used. Viewpoints are then taken in visiting order (``Viewpoint.order``), and each gets the
-    feasible solution at its angle nearest (joint-space, 2π equivalents considered) the previous
-    reached viewpoint's joints, starting from ``q_start``. Unreachable viewpoints are skipped in
-    that chain and reported with their reason and share of the surface.
+    ``collisions``, its configuration is collision-free in that setup at that turntable angle.
+    Per viewpoint the first setup (in ``cell.setups`` order), and in it the first turntable
+    angle (in ``cell.turntable_angles_rad`` order), with a feasible solution is used. Viewpoints
+    are then taken grouped by setup and, within a setup, in visiting order
+    (``Viewpoint.order``); each gets the feasible solution at its angle nearest (joint-space, 2π
+    equivalents considered) the previous reached viewpoint's joints in the same setup, starting
+    each setup from ``q_start`` (the arm parks there while the part is turned over).
+    Unreachable viewpoints are skipped in that chain and reported with their reason and share
+    of the surface.
 
     Collisions are checked at the viewpoints only, not along the moves between them. The IK of
-    all viewpoints at all angles, and then the collision check of all their valid solutions,
-    each run as one batch.
+    all viewpoints in all setups at all angles, and then the collision check of all their valid
+    solutions, each run as one batch.
 
     Parameters
     ----------
     cell : Cell
     plan : Plan or sequence of Viewpoint
     q_start : array_like, shape (6,), optional
-        Joints before the first viewpoint (rad); default :data:`HOME_Q`.
+        Joints before the first viewpoint of each setup (rad); default :data:`HOME_Q`.
     collisions : CollisionScene, optional
-        The scene to check; default none: kinematic reach and joint limits only.
+        The scene to check, built for this cell (``CollisionScene.for_cell``); default none:
+        kinematic reach and joint limits only.
 
     Returns
     -------
     Reach
+
+    Raises
+    ------
+    ValueError
+        On a bad ``q_start``, or a scene whose fixture or seats are not the cell's.
     """
     vps = _viewpoints(plan)
     n = len(vps)
-    q_prev = np.asarray(HOME_Q if q_start is None else q_start, dtype=float)
-    if q_prev.shape != (6,) or not np.all(np.isfinite(q_prev)):
-        raise ValueError(f"q_start must be 6 finite joint angles, got {q_prev!r}")
+    q_home = np.asarray(HOME_Q if q_start is None else q_start, dtype=float)
+    if q_home.shape != (6,) or not np.all(np.isfinite(q_home)):
+        raise ValueError(f"q_start must be 6 finite joint angles, got {q_home!r}")
+    seats = np.stack([u.seat for u in cell.setups])  # (S, 4, 4)
+    if collisions is not None and (
+        collisions.seats.shape != seats.shape
+        or not np.allclose(collisions.seats, seats)
+        or not np.allclose(collisions.fixture, cell.fixture)
+    ):
+        raise ValueError(
+            "collisions was built for another fixture or other setups than this cell's; "
+            "build it with CollisionScene.for_cell(cell, mesh)"
+        )
     angles = cell.turntable_angles_rad
+    n_setups, n_angles = len(cell.setups), len(angles)
     cams = _camera_poses(vps)
     hand_eye_inv = _rigid_inverse(cell.hand_eye)
 
-    # IK of all viewpoints at every angle: (A, v, 4, 4) → batch (A, v, 8).
-    flanges = cell.fixture @ rot_z(np.asarray(angles))[:, None] @ cams @ hand_eye_inv
+    # IK of all viewpoints in every setup at every angle: (S, A, v, 4, 4) → batch (S, A, v, 8).
+    base_part = cell.fixture @ rot_z(np.asarray(angles))[None, :] @ seats[:, None]  # (S, A, 4, 4)
+    flanges = base_part[:, :, None] @ cams @ hand_eye_inv
     sols = inverse(flanges, cell.joint_limits)
-    reasons = sols.reason.astype(object)  # (A, v)
+    reasons = sols.reason.astype(object)  # (S, A, v)
     feasible = sols.valid
     clearance = np.full(sols.valid.shape, np.nan)
     if collisions is not None:
-        # One batch over every valid solution at every angle (collisions ignore 2π turns).
+        # One batch over every valid solution (collisions ignore 2π turns).
         where = np.nonzero(sols.valid)
-        angle_of = np.asarray(angles)[where[0]]
-        hit = collisions.check(sols.q[where], angle_of)
+        hit = collisions.check(sols.q[where], np.asarray(angles)[where[1]], setup_index=where[0])
         clearance[where] = hit.clearance_m
         feasible = sols.valid.copy()
         feasible[where] = ~hit.colliding
@@ -379,26 +528,37 @@ def reachability(
         shoulder_singular=sols.shoulder_singular,
         joint_limits=sols.joint_limits,
     )
-    ok = feasible.any(axis=-1)  # (A, v)
-    angle_index = np.where(ok.any(axis=0), np.argmax(ok, axis=0), -1).astype(np.intp)
+    # First feasible (setup, angle) pair, setup-major: flatten (S, A) and take the first.
+    ok = feasible.any(axis=-1).reshape(n_setups * n_angles, n)
+    first = np.where(ok.any(axis=0), np.argmax(ok, axis=0), -1)
+    setup_index = np.where(first >= 0, first // n_angles, -1).astype(np.intp)
+    angle_index = np.where(first >= 0, first % n_angles, -1).astype(np.intp)
 
     q = np.full((n, 6), np.nan)
     sol_index = np.full(n, -1, dtype=np.intp)
     flange = np.full((n, 4, 4), np.nan)
     chosen_clearance = np.full(n, np.nan)
     order = np.array([v.order for v in vps], dtype=np.intp)
-    for i in np.argsort(order, kind="stable"):
-        a = angle_index[i]
-        if a < 0:
-            continue
-        qi, k, good = nearest_solution(_take(_take(free, a), i), q_prev)
-        assert bool(good)  # a feasible solution is valid, hence within the limits
-        q[i], sol_index[i], flange[i] = qi, int(k), flanges[a, i]
-        chosen_clearance[i] = clearance[a, i, int(k)]
-        q_prev = qi
+    for s in range(n_setups):
+        q_prev = q_home
+        mine = np.flatnonzero(setup_index == s)
+        for i in mine[np.argsort(order[mine], kind="stable")]:
+            a = angle_index[i]
+            qi, k, good = nearest_solution(_take(free, (s, a, i)), q_prev)
+            assert bool(good)  # a feasible solution is valid, hence within the limits
+            q[i], sol_index[i], flange[i] = qi, int(k), flanges[s, a, i]
+            chosen_clearance[i] = clearance[s, a, i, int(k)]
+            q_prev = qi
 
+    names = [u.name for u in cell.setups]
     unreachable = tuple(
-        (vps[i].id, _reason([str(r) for r in reasons[:, i]], angles))
+        (
+            vps[i].id,
+            _setups_reason(
+                [_reason([str(r) for r in reasons[s, :, i]], angles) for s in range(n_setups)],
+                names,
+            ),
+        )
         for i in range(n)
         if angle_index[i] < 0
     )
@@ -406,6 +566,7 @@ def reachability(
     return Reach(
         viewpoint_ids=np.array([v.id for v in vps], dtype=np.intp),
         order=order,
+        setup_index=setup_index,
         angle_index=angle_index,
         angle_rad=angle_rad,
         q=q,

@@ -17,12 +17,15 @@ axis, ending at the optical centre, plus a mount of the same radius from the fla
 
 Obstacles, all in the frames of :mod:`.cell`:
 
-* *part*: its mesh in the part frame, turned by the turntable. Distances come from open3d's
+* *part*: its mesh in the part frame, placed on the fixture by the setup's seat (fixture → part)
+  and turned by the turntable. Distances come from open3d's
   ``RaycastingScene.compute_distance`` at points sampled along each capsule axis; inside a closed
   mesh they are negative (open3d occupancy). Points farther than ``exact_within_m`` from the
   part's bounding box keep the box distance, a lower bound, instead of the exact one.
-* *fixture*: a :class:`FixtureBody` (cylinder or box) under the part, from the part frame's
-  z = 0 down to the table; it turns with the part. Signed distances are analytic.
+* *fixture*: a :class:`FixtureBody` (cylinder or box), the pedestal the part rests on, from the
+  fixture frame's z = 0 down to the table; it turns with the turntable and does not depend on
+  the setup. Signed distances are analytic. :attr:`CollisionScene.seat_clearance_m` checks
+  that the part, in each seat, stays out of it.
 * *table*: the plane z = ``table_z_m`` of the base frame; the base link stands on it and is not
   checked against it. Exact.
 * *self*: non-adjacent links (forearm, wrists and camera against base and shoulder; wrists and
@@ -34,7 +37,9 @@ Sampled clearances subtract half the sample spacing, so they are lower bounds wi
 ``spacing_m / 2`` of the exact capsule distance and a point contact is never missed.
 
 Not modelled: the camera cable, the turntable's own body beyond the fixture, link-versus-
-obstacle contact during turntable moves, and any dynamic effect.
+obstacle contact during turntable moves, how the part is held (the pedestal is an envelope, not
+a clamp), the fixture hiding part of the surface from the camera (line of sight is the
+planner's concern, and the planner does not know the fixture), and any dynamic effect.
 """
 
 from __future__ import annotations
@@ -134,16 +139,16 @@ class CameraBody:
 
 @dataclass(frozen=True)
 class FixtureBody:
-    """What holds the part: a vertical cylinder or box from the part frame's z = 0 to the table.
+    """What holds the part: a vertical cylinder or box from the fixture frame's z = 0 to the table.
 
     Attributes
     ----------
     shape : {"cylinder", "box"}
         Default ``"cylinder"``.
     width_m : float
-        Diameter of the cylinder, or the box's size along part x (m). Default 0.06 m.
+        Diameter of the cylinder, or the box's size along fixture x (m). Default 0.06 m.
     depth_m : float
-        The box's size along part y (m); unused for a cylinder. Default 0.06 m.
+        The box's size along fixture y (m); unused for a cylinder. Default 0.06 m.
     """
 
     shape: Literal["cylinder", "box"] = "cylinder"
@@ -157,14 +162,14 @@ class FixtureBody:
             raise ValueError("FixtureBody.width_m and depth_m must be positive")
 
     def signed_distance(self, points: FloatArray, bottom_z_m: float) -> FloatArray:
-        """Signed distance (m) of part-frame points from the body, negative inside.
+        """Signed distance (m) of fixture-frame points from the body, negative inside.
 
         Parameters
         ----------
         points : (..., 3) float, metres
-            In the part frame.
+            In the (turned) fixture frame.
         bottom_z_m : float
-            Part-frame z of the body's bottom (the table), below 0.
+            Fixture-frame z of the body's bottom (the table), below 0.
 
         Returns
         -------
@@ -320,9 +325,12 @@ class CollisionScene:
     hand_eye : (4, 4) float
         Flange → camera optical frame (metres).
     fixture : (4, 4) float
-        Base → part frame at turntable angle 0 (metres); its z axis is the turntable axis.
+        Base → fixture frame at turntable angle 0 (metres); its z axis is the turntable axis.
     part : InspectionMesh, optional
         The part (metres, part frame). Without it only fixture, table and self are checked.
+    seats : (S, 4, 4) float, optional
+        Fixture → part frame of each setup (metres), indexed by ``setup_index`` in
+        :meth:`check`; default one identity seat (the part upright, as planned).
     camera : CameraBody
     fixture_body : FixtureBody or None
         ``None``: no fixture body.
@@ -339,8 +347,8 @@ class CollisionScene:
     Raises
     ------
     ValueError
-        On non-positive spacing, negative margins, or a fixture body whose top (the part frame
-        origin) is not above the table.
+        On non-positive spacing, negative margins, seats that are not (S, 4, 4), or a fixture
+        body whose top (the fixture frame origin) is not above the table.
 
     Examples
     --------
@@ -355,6 +363,7 @@ class CollisionScene:
         fixture: ArrayLike,
         part: InspectionMesh | None = None,
         *,
+        seats: ArrayLike | None = None,
         camera: CameraBody = CameraBody(),
         fixture_body: FixtureBody | None = FixtureBody(),
         table_z_m: float | None = 0.0,
@@ -368,7 +377,14 @@ class CollisionScene:
             raise ValueError("margin_m and exact_within_m must be non-negative")
         self.hand_eye = np.array(hand_eye, dtype=float)
         self.fixture = np.array(fixture, dtype=float)
-        self._part_from_fixture = _rigid_inverse(self.fixture)
+        self._fixture_from_base = _rigid_inverse(self.fixture)
+        self.seats = np.array(np.eye(4)[None] if seats is None else seats, dtype=float)
+        if self.seats.ndim != 3 or self.seats.shape[1:] != (4, 4) or len(self.seats) == 0:
+            raise ValueError(
+                f"seats must have shape (S, 4, 4) with S >= 1, got {self.seats.shape}: "
+                "pass one fixture → part transform per setup"
+            )
+        self._part_from_fixture = np.stack([_rigid_inverse(t) for t in self.seats])  # (S, 4, 4)
         self.camera = camera
         self.fixture_body = fixture_body
         self.table_z_m = table_z_m
@@ -381,19 +397,36 @@ class CollisionScene:
             self._fixture_bottom_z = floor - float(self.fixture[2, 3])
             if self._fixture_bottom_z >= 0:
                 raise ValueError(
-                    f"the fixture body runs from the part origin (base z {self.fixture[2, 3]} m) "
-                    f"down to the table (z {floor} m), so the origin must be above it; "
+                    "the fixture body runs from the fixture origin "
+                    f"(base z {self.fixture[2, 3]} m) down to the table (z {floor} m), "
+                    "so the origin must be above it; "
                     "raise the fixture or pass fixture_body=None"
                 )
         self._build_capsules()
         self._part = _PartDistance(part) if part is not None else None
+        #: Per seat, the smallest signed distance (m) of the part's vertices and face centroids
+        #: from the fixture body, negative if the part sinks into it; NaN without part or body.
+        self.seat_clearance_m: tuple[float, ...] = tuple(
+            self._seat_clearance(part, seat) for seat in self.seats
+        )
 
     @classmethod
     def for_cell(
         cls, cell: Cell, part: InspectionMesh | None = None, **kwargs: object
     ) -> CollisionScene:
-        """The scene of a :class:`~.cell.Cell` (its hand-eye and fixture) and a part."""
-        return cls(cell.hand_eye, cell.fixture, part, **kwargs)  # type: ignore[arg-type]
+        """The scene of a :class:`~.cell.Cell` (its hand-eye, fixture and setups) and a part."""
+        seats = np.stack([u.seat for u in cell.setups])
+        return cls(cell.hand_eye, cell.fixture, part, seats=seats, **kwargs)  # type: ignore[arg-type]
+
+    def _seat_clearance(self, part: InspectionMesh | None, seat: FloatArray) -> float:
+        """Smallest signed distance (m) of the seated part's vertices and face centroids from
+        the fixture body: a sampled check, exact for a part resting on the pedestal's top."""
+        if part is None or self.fixture_body is None:
+            return math.nan
+        v = part.vertices
+        pts = np.vstack([v, v[part.faces].mean(axis=1)])
+        pts = pts @ seat[:3, :3].T + seat[:3, 3]  # part → fixture frame
+        return float(self.fixture_body.signed_distance(pts, self._fixture_bottom_z).min())
 
     # ----------------------------------------------------------------------------------------
     # the robot body
@@ -450,7 +483,14 @@ class CollisionScene:
     # ----------------------------------------------------------------------------------------
     # checks
 
-    def check(self, q: ArrayLike, angle_rad: ArrayLike = 0.0, *, chunk: int = 2048) -> Clearances:
+    def check(
+        self,
+        q: ArrayLike,
+        angle_rad: ArrayLike = 0.0,
+        *,
+        setup_index: ArrayLike = 0,
+        chunk: int = 2048,
+    ) -> Clearances:
         """Collision state of joint configurations with the turntable at ``angle_rad``.
 
         Parameters
@@ -458,6 +498,8 @@ class CollisionScene:
         q : (..., 6) float, radians
         angle_rad : float or (...) float, radians
             Turntable angle of each configuration, broadcast against ``q.shape[:-1]``.
+        setup_index : int or (...) int
+            Index into ``seats`` of each configuration's setup, broadcast likewise. Default 0.
         chunk : int
             Configurations evaluated at once (bounds memory, not the result).
 
@@ -471,12 +513,22 @@ class CollisionScene:
             raise ValueError(f"q must have shape (..., 6) (radians), got {q.shape}")
         batch = q.shape[:-1]
         angle = np.broadcast_to(np.asarray(angle_rad, dtype=float), batch).reshape(-1)
+        setup = np.broadcast_to(np.asarray(setup_index), batch).reshape(-1)
+        if setup.size and (
+            not np.issubdtype(setup.dtype, np.integer)
+            or setup.min() < 0
+            or setup.max() >= len(self.seats)
+        ):
+            raise ValueError(
+                f"setup_index must be integers in [0, {len(self.seats)}), got {setup_index!r}"
+            )
         flat = q.reshape(-1, 6)
         names = self._pair_names()
         best = np.empty(len(flat))
         which = np.empty(len(flat), dtype=np.intp)
         for lo in range(0, len(flat), chunk):
-            gaps = self._pair_clearances(flat[lo : lo + chunk], angle[lo : lo + chunk])
+            part = slice(lo, lo + chunk)
+            gaps = self._pair_clearances(flat[part], angle[part], setup[part])
             which[lo : lo + chunk] = np.argmin(gaps, axis=-1)
             best[lo : lo + chunk] = np.take_along_axis(gaps, which[lo : lo + chunk, None], -1)[:, 0]
         return Clearances(
@@ -491,6 +543,7 @@ class CollisionScene:
         q_to: ArrayLike,
         angle_rad: float = 0.0,
         *,
+        setup_index: int = 0,
         step_m: float = 0.01,
     ) -> PathCheck:
         """Collision state along the joint-space straight line from ``q_from`` to ``q_to``.
@@ -505,6 +558,8 @@ class CollisionScene:
             Taken as given: no 2π wrapping.
         angle_rad : float
             Turntable angle (rad), fixed during the move.
+        setup_index : int
+            Index into ``seats`` of the part's setup. Default 0.
         step_m : float
             Bound on Cartesian travel (m) between samples. Default 0.01 m.
 
@@ -522,7 +577,7 @@ class CollisionScene:
         n = max(math.ceil(travel / step_m), 1) + 1
         t = np.linspace(0.0, 1.0, n)
         qs = q0 + t[:, None] * (q1 - q0)
-        res = self.check(qs, angle_rad)
+        res = self.check(qs, angle_rad, setup_index=setup_index)
         hits = np.flatnonzero(res.colliding)
         step = travel / (n - 1)
         colliding = hits.size > 0
@@ -550,24 +605,29 @@ class CollisionScene:
         names += [f"{LINKS[self._link[j]]}{_DASH}{LINKS[self._link[i]]}" for i, j in self._self]
         return np.array(names)
 
-    def _pair_clearances(self, q: FloatArray, angle: FloatArray) -> FloatArray:
-        """Clearance (m) of every checked pair, (n, P), for configurations (n, 6); assumes
-        validated input."""
+    def _pair_clearances(
+        self, q: FloatArray, angle: FloatArray, setup: NDArray[np.intp]
+    ) -> FloatArray:
+        """Clearance (m) of every checked pair, (n, P), for configurations (n, 6) at turntable
+        angles (n,) in setups (n,); assumes validated input."""
         a, b = self._endpoints(link_frames(q))  # (n, K, 3)
         r = self._radius
         columns: list[FloatArray] = []
 
         if self._part is not None or self.fixture_body is not None:
-            # Axis samples moved into the (turned) part frame: p_part = Rz(−θ)·fixture⁻¹·p.
+            # Axis samples moved into the turned fixture frame: p_fix = Rz(−θ)·fixture⁻¹·p.
             cap, t = self._sample_capsule, self._sample_t
             pts = a[:, cap] + t[:, None] * (b[:, cap] - a[:, cap])  # (n, S, 3)
-            pts = pts @ self._part_from_fixture[:3, :3].T + self._part_from_fixture[:3, 3]
+            pts = pts @ self._fixture_from_base[:3, :3].T + self._fixture_from_base[:3, 3]
             c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
             x, y = pts[..., 0], pts[..., 1]
             pts = np.stack([c * x + s * y, -s * x + c * y, pts[..., 2]], axis=-1)
             slack = r[cap] + self._half_gap[cap]  # (S,)
             if self._part is not None:
-                d = self._part.distance(pts, self.exact_within_m + slack.max())
+                # then into each configuration's part frame: p_part = seat⁻¹·p_fix
+                inv = self._part_from_fixture[setup]  # (n, 4, 4)
+                in_part = np.einsum("nij,nsj->nsi", inv[:, :3, :3], pts) + inv[:, None, :3, 3]
+                d = self._part.distance(in_part, self.exact_within_m + slack.max())
                 columns.append(_min_per_capsule(d - slack, cap, len(r)))
             if self.fixture_body is not None:
                 d = self.fixture_body.signed_distance(pts, self._fixture_bottom_z)

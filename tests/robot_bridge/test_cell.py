@@ -11,6 +11,7 @@ from common.models import Viewpoint
 from services.robot_bridge.cell import (
     HOME_Q,
     Cell,
+    Setup,
     camera_pose,
     flange_targets,
     reachability,
@@ -134,7 +135,9 @@ def test_unreachable_at_every_angle_reports_so():
 
 
 def test_chain_follows_visiting_order():
-    cell = Cell()
+    low = np.eye(4)
+    low[:3, 3] = (0.45, 0.0, 0.05)  # the rolls below are chosen for a part this low
+    cell = Cell(fixture=low)
 
     def up(deg: float) -> tuple[float, float, float]:
         return (math.cos(math.radians(deg)), math.sin(math.radians(deg)), 0.0)
@@ -219,3 +222,105 @@ def test_chosen_configurations_are_collision_free_and_nearest(cylinder_plan):
     reasons = {r for _, r in one.unreachable}
     assert "out of reach" in reasons
     assert any(r.startswith("collision: ") for r in reasons)
+
+
+# --------------------------------------------------------------------------------------------
+# setups: the part upright, then turned over onto its top face
+
+
+def test_flipped_seat_rests_the_top_face_on_the_fixture():
+    seat = Setup.flipped(0.05).seat
+    # part-frame points → fixture frame: the top (z = 0.05) lands on z = 0, the bottom on top
+    pts = np.array([[0.0, 0.0, 0.05, 1.0], [0.0, 0.0, 0.0, 1.0], [0.01, 0.02, 0.05, 1.0]])
+    np.testing.assert_allclose(
+        pts @ seat.T, [[0, 0, 0, 1], [0, 0, 0.05, 1], [0.01, -0.02, 0, 1]], atol=1e-15
+    )
+    np.testing.assert_allclose(np.linalg.det(seat[:3, :3]), 1.0)
+    np.testing.assert_array_equal(Setup.upright().seat, np.eye(4))
+    with pytest.raises(ValueError, match="part_height_m"):
+        Setup.flipped(0.0)
+
+
+def test_with_flip_appends_the_flipped_setup_and_keeps_the_rest():
+    cell = Cell.with_turntable(4)
+    assert [u.name for u in cell.setups] == ["upright"]
+    flip = cell.with_flip(0.05)
+    assert [u.name for u in flip.setups] == ["upright", "flipped"]
+    assert flip.turntable_angles_rad == cell.turntable_angles_rad
+    np.testing.assert_array_equal(flip.fixture, cell.fixture)
+    np.testing.assert_allclose(
+        flip.base_to_part(0.3, 1), cell.fixture @ rot_z(0.3) @ Setup.flipped(0.05).seat
+    )
+    with pytest.raises(ValueError, match="distinct names"):
+        flip.with_flip(0.05)
+
+
+def test_a_view_reachable_upright_stays_in_setup_0_and_far_ones_name_every_setup():
+    cell = Cell().with_flip(0.05)
+    v = [
+        vp(0, (0.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0)),
+        vp(1, (3.0, 0.0, 0.3), (0, 0, -1), (1, 0, 0)),
+    ]
+    reach = reachability(cell, v)
+    np.testing.assert_array_equal(reach.setup_index, [0, -1])
+    assert reach.unreachable == ((1, "out of reach in every setup"),)
+
+
+def test_flipped_setup_images_the_bottom_of_the_hollow_cylinder(cylinder_plan):
+    from services.robot_bridge.collision import CollisionScene
+
+    plan, mesh = cylinder_plan
+    top = float(mesh.bounds[1, 2])
+    assert top == pytest.approx(0.05)  # the plan's part stands on z = 0, 50 mm high
+    upright = Cell.with_turntable(8)
+    cell = upright.with_flip(top)
+    scene = CollisionScene.for_cell(cell, mesh)
+    one = reachability(upright, plan, collisions=CollisionScene.for_cell(upright, mesh))
+    both = reachability(cell, plan, collisions=scene)
+
+    # Upright, on the default pedestal, only the views from under the part are lost: the
+    # fixture or the table blocks them at every turntable angle. Flipped, the part's bottom
+    # faces up and every one of them is reached: nothing is left.
+    looks_up = np.array([v.direction[2] > 0.5 for v in plan.viewpoints])
+    assert looks_up.sum() > 5
+    np.testing.assert_array_equal(~one.reachable, looks_up)
+    assert one.unreachable_share > 0.02
+    assert both.unreachable == () and both.unreachable_share == 0.0
+    np.testing.assert_array_equal(both.setup_index, np.where(looks_up, 1, 0))
+    # the upright choices are unchanged by adding a setup after it
+    np.testing.assert_array_equal(both.q[~looks_up], one.q[~looks_up])
+
+    # the seat is used consistently: FK of the chosen joints puts the camera on the viewpoint
+    for i in np.flatnonzero(both.setup_index == 1):
+        v = plan.viewpoints[i]
+        want = cell.base_to_part(both.angle_rad[i], 1) @ camera_pose(v.position, v.direction, v.up)
+        np.testing.assert_allclose(forward(both.q[i]) @ cell.hand_eye, want, atol=1e-9)
+        np.testing.assert_allclose(forward(both.q[i]), both.flange[i], atol=1e-9)
+        np.testing.assert_allclose(
+            both.flange[i], flange_targets(cell, [v], both.angle_rad[i], 1)[0], atol=1e-12
+        )
+    # and the chosen configurations are clear of the flipped part in the collision scene
+    ok = both.reachable
+    again = scene.check(both.q[ok], both.angle_rad[ok], setup_index=both.setup_index[ok])
+    assert not again.colliding.any()
+
+
+def test_the_fixture_body_stays_clear_of_the_part_in_both_seats():
+    from services.robot_bridge.collision import CollisionScene
+    from vantage.shapes import hollow_cylinder
+
+    mesh = hollow_cylinder()
+    cell = Cell().with_flip(float(mesh.bounds[1, 2]))
+    scene = CollisionScene.for_cell(cell, mesh)
+    # the 60 mm pedestal sits inside the tube's 69 mm bore: 4.5 mm radial gap either way up
+    np.testing.assert_allclose(scene.seat_clearance_m, [0.0045, 0.0045], atol=1e-6)
+    # and each seat puts the tube on z ∈ [0, 0.05] of the fixture frame
+    for u in cell.setups:
+        z = mesh.vertices @ u.seat[:3, :3].T[:, 2] + u.seat[2, 3]
+        assert z.min() == pytest.approx(0.0, abs=1e-12) and z.max() == pytest.approx(0.05)
+    # a seat that sinks the part into the pedestal is reported as such
+    low = np.eye(4)
+    low[2, 3] = -0.01
+    sunk = Cell(setups=(Setup("sunk", low),))
+    bore_free = CollisionScene.for_cell(sunk, hollow_cylinder(wall_m=0.0375 - 0.01))
+    assert bore_free.seat_clearance_m[0] < 0

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from services.robot_bridge.cell import HOME_Q, Cell
+from services.robot_bridge.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell
 from services.robot_bridge.collision import CollisionScene, FixtureBody, segment_distance
 from services.robot_bridge.kinematics import DH_A, DH_D, forward, link_frames
 from vantage.shapes import hollow_cylinder
@@ -20,9 +20,12 @@ def level(z: float) -> float:
     return math.asin((DH_D[0] - z) / -DH_A[1])
 
 
-#: Arm turned to base +x (q1 = π), forearm level at z = 0.075 m: through the default part
-#: (origin at (0.45, 0, 0.05) m, tube 0.05 m high), wrist pointing up.
-THROUGH = np.array([math.pi, level(0.075), -level(0.075), math.pi / 2, -math.pi / 2, 0.0])
+#: Height (m) of the default fixture top, where the part stands.
+TOP = DEFAULT_FIXTURE_M[2]
+
+#: Arm turned to base +x (q1 = π), forearm level 0.025 m above the fixture top: through the
+#: default part (standing on the fixture at (0.45, 0, 0.30) m, tube 0.05 m high), wrist up.
+THROUGH = np.array([math.pi, level(TOP + 0.025), -level(TOP + 0.025), math.pi / 2, -math.pi / 2, 0])
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +85,7 @@ def test_forearm_through_the_part_collides_with_it(scene):
 
 def test_the_same_arm_above_the_part_is_clear(scene):
     above = THROUGH.copy()
-    above[1], above[2] = level(0.30), -level(0.30)
+    above[1], above[2] = level(TOP + 0.25), -level(TOP + 0.25)
     res = scene.check(above).item()
     assert not res.colliding
     assert res.clearance_m >= scene.margin_m
@@ -126,14 +129,17 @@ def test_path_check_finds_the_collision_in_the_middle_of_a_move(scene):
     assert path.step_m <= 0.01
     # the same move high above the part is clear
     high_a, high_b = start.copy(), end.copy()
-    high_a[1:3] = high_b[1:3] = level(0.3), -level(0.3)
+    high_a[1:3] = high_b[1:3] = level(TOP + 0.25), -level(TOP + 0.25)
     clear = scene.check_path(high_a, high_b)
     assert not clear.colliding and clear.first_index == -1 and clear.first_q == ()
 
 
-def test_turntable_angle_turns_the_part(scene):
-    # a box fixture, long along part x: turned by 90° it reaches out along base y instead
-    box = CollisionScene.for_cell(Cell(), fixture_body=FixtureBody("box", 0.4, 0.02))
+def test_turntable_angle_turns_the_part():
+    # a low box fixture (top 0.05 m above the table), long along fixture x: turned by 90° it
+    # reaches out along base y instead
+    low = np.eye(4)
+    low[:3, 3] = (0.45, 0.0, 0.05)
+    box = CollisionScene.for_cell(Cell(fixture=low), fixture_body=FixtureBody("box", 0.4, 0.02))
     arm = THROUGH.copy()
     arm[1], arm[2] = level(0.075), -level(0.075)
     arm[0] = math.pi - 0.45  # forearm passing at ~0.2 m along base −y near the part x
