@@ -16,6 +16,11 @@ on its own trapezoid, and then waits ``settle_s`` for the part to stop rocking. 
 turns *serially* (arm, then turntable: the safe choice, the arm never moves near a turning
 part); ``mode="parallel"`` overlaps the two and the leg takes the longer of them.
 
+With several setups (the part placed on the fixture in different ways, see
+:class:`~.cell.Setup`) the stops are grouped by setup: all setup-0 stops, then all setup-1 stops,
+each group in its own order. Between groups the arm returns home (the turntable to its home
+angle) and waits ``setup_change_s`` while the part is turned over and reseated.
+
 Times are estimates from nominal limits, not the controller's trajectory: jerk limits, blends
 and the payload-dependent accelerations a UR applies are not modelled.
 """
@@ -33,6 +38,7 @@ __all__ = [
     "A_MAX",
     "CAPTURE_S",
     "SETTLE_S",
+    "SETUP_CHANGE_S",
     "V_MAX",
     "CycleTime",
     "Turntable",
@@ -54,6 +60,9 @@ A_MAX: float = 2.5
 SETTLE_S: float = 0.2
 #: Exposure and trigger time (s) at each stop.
 CAPTURE_S: float = 0.5
+#: Time (s) of one setup change with the arm parked at home: an operator (or a regrip station)
+#: takes the part off, turns it over and reseats it. An assumed value, not a measurement.
+SETUP_CHANGE_S: float = 30.0
 
 
 def _limit(x: ArrayLike, name: str) -> FloatArray:
@@ -183,18 +192,23 @@ class CycleTime:
     Attributes
     ----------
     total_s : float
-        ``moves_s + settle_and_capture_s``.
+        ``moves_s + settle_and_capture_s + setup_change_s``.
     moves_s : float
         Sum of the move times.
     settle_and_capture_s : float
         ``stops · (settle_s + capture_s)``, one stop per configuration visited.
     move_times_s : tuple of float
-        Each move in visiting sequence (home → first and last → home included if ``q_home``).
+        Each move in visiting sequence (home → first and last → home included if ``q_home``,
+        and with several setups the moves to and from home around each setup change).
     visit : tuple of int
         Rows of ``qs`` in the order visited.
     turntable_s : float
         Sum of the turntable's turn-and-settle times; in ``moves_s`` when serial. 0 without
         turntable angles.
+    setup_changes : int
+        How many times the part is reseated: the number of setups visited minus one.
+    setup_change_s : float
+        ``setup_changes`` times the time of one change (s).
     """
 
     total_s: float
@@ -203,6 +217,8 @@ class CycleTime:
     move_times_s: tuple[float, ...]
     visit: tuple[int, ...]
     turntable_s: float = 0.0
+    setup_changes: int = 0
+    setup_change_s: float = 0.0
 
 
 def cycle_time(
@@ -217,6 +233,8 @@ def cycle_time(
     turntable_rad: ArrayLike | None = None,
     turntable: Turntable | None = None,
     turntable_home_rad: float = 0.0,
+    setup: ArrayLike | None = None,
+    setup_change_s: float = SETUP_CHANGE_S,
 ) -> CycleTime:
     """Time to visit joint configurations in order, stopping to settle and capture at each.
 
@@ -226,7 +244,8 @@ def cycle_time(
         Joint vectors (rad), e.g. the reachable rows of :class:`~.cell.Reach` ``q``.
     order : array_like of int, shape (v,)
         Each row's *position* in the visiting sequence (like ``Viewpoint.order``): row ``i`` is
-        visited ``order[i]``-th. Values must be distinct; gaps are allowed.
+        visited ``order[i]``-th among the rows of its setup. Values must be distinct; gaps are
+        allowed.
     v_max, a_max : float or array_like, shape (6,)
         Joint speed (rad/s) and acceleration (rad/s²) limits.
     settle_s, capture_s : float
@@ -240,6 +259,11 @@ def cycle_time(
         Its limits and mode; default :class:`Turntable` ().
     turntable_home_rad : float
         Its angle at home (rad). Default 0.
+    setup : array_like of int, shape (v,), optional
+        Setup index of each row; default all 0. Rows are visited grouped by setup, lowest
+        first; between groups the arm goes home (if ``q_home``) and the part is reseated.
+    setup_change_s : float
+        Time (s) of one setup change. Default :data:`SETUP_CHANGE_S`, an assumption.
 
     Returns
     -------
@@ -260,17 +284,27 @@ def cycle_time(
         raise ValueError("order values must be distinct")
     if not np.all(np.isfinite(q)):
         raise ValueError("qs must be finite (drop unreachable viewpoints first)")
-    if settle_s < 0 or capture_s < 0:
-        raise ValueError("settle_s and capture_s must be non-negative")
+    if settle_s < 0 or capture_s < 0 or setup_change_s < 0:
+        raise ValueError("settle_s, capture_s and setup_change_s must be non-negative")
     angles = np.zeros(q.shape[0]) if turntable_rad is None else np.asarray(turntable_rad, float)
     if angles.shape != (q.shape[0],) or not np.all(np.isfinite(angles)):
         raise ValueError(f"turntable_rad must be {q.shape[0]} finite angles, got {angles!r}")
-    visit = np.argsort(rank, kind="stable")
-    path, turns = q[visit], angles[visit]
-    if q_home is not None:
-        home = np.asarray(q_home, dtype=float).reshape(1, 6)
-        path = np.concatenate([home, path, home])
-        turns = np.concatenate([[turntable_home_rad], turns, [turntable_home_rad]])
+    group = np.zeros(q.shape[0], dtype=np.intp) if setup is None else np.asarray(setup)
+    if group.shape != (q.shape[0],) or (
+        group.size and (not np.issubdtype(group.dtype, np.integer) or group.min() < 0)
+    ):
+        raise ValueError(f"setup must be {q.shape[0]} non-negative integers, got {group!r}")
+    visit = np.lexsort((rank, group))  # setup-major, then each setup's order
+    groups = np.split(visit, np.flatnonzero(np.diff(group[visit])) + 1) if visit.size else []
+    # Home, one group, home, the next group, …, home: the arm parks for each setup change.
+    home_q = [] if q_home is None else [np.asarray(q_home, dtype=float).reshape(1, 6)]
+    home_a = [] if q_home is None else [np.array([turntable_home_rad])]
+    stops_q, stops_a = list(home_q), list(home_a)
+    for g in groups:
+        stops_q += [q[g], *home_q]
+        stops_a += [angles[g], *home_a]
+    path = np.concatenate(stops_q) if stops_q else np.zeros((0, 6))
+    turns = np.concatenate(stops_a) if stops_a else np.zeros(0)
     tt = Turntable() if turntable is None else turntable
     if len(path) >= 2:
         moves = np.atleast_1d(
@@ -283,11 +317,15 @@ def cycle_time(
         moves, turn_s = np.zeros(0), 0.0
     moves_s = float(moves.sum())
     stops_s = q.shape[0] * (settle_s + capture_s)
+    changes = max(len(groups) - 1, 0)
+    change_s = changes * float(setup_change_s)
     return CycleTime(
-        total_s=moves_s + stops_s,
+        total_s=moves_s + stops_s + change_s,
         moves_s=moves_s,
         settle_and_capture_s=stops_s,
         move_times_s=tuple(float(t) for t in moves),
         visit=tuple(int(i) for i in visit),
         turntable_s=turn_s,
+        setup_changes=changes,
+        setup_change_s=change_s,
     )

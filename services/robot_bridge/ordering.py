@@ -13,12 +13,18 @@ best-improvement 2-opt, vectorised over the second edge, until no move shortens 
 are symmetric (a move back takes as long), which 2-opt needs. If the result is not faster than
 the paper's region order (``Viewpoint.order``) it is not used and the paper order is returned.
 
+With several setups (:class:`~.cell.Setup`) the stops are grouped by setup, as in
+:func:`~.motion.cycle_time`: the arm returns home for each setup change, so every setup's stops
+form their own closed tour from home, solved (and compared with that setup's paper order) on
+its own; the setup changes cost the same in either order.
+
 Each viewpoint keeps the configuration :func:`~.cell.reachability` chose along the paper order;
 re-choosing IK branches along the new order could save more and is not done.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +34,7 @@ from services.robot_bridge.motion import (
     A_MAX,
     CAPTURE_S,
     SETTLE_S,
+    SETUP_CHANGE_S,
     V_MAX,
     CycleTime,
     Turntable,
@@ -36,6 +43,8 @@ from services.robot_bridge.motion import (
 )
 
 __all__ = ["VisitOrder", "move_costs_ms", "tsp_order", "two_opt"]
+
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -137,6 +146,8 @@ def tsp_order(
     turntable: Turntable | None = None,
     settle_s: float = SETTLE_S,
     capture_s: float = CAPTURE_S,
+    setup: ArrayLike | None = None,
+    setup_change_s: float = SETUP_CHANGE_S,
 ) -> VisitOrder:
     """The visiting order of shortest cycle time found, from and back to home.
 
@@ -149,44 +160,82 @@ def tsp_order(
     paper_order : (v,) int
         Each row's position in the paper's sequence (distinct; gaps allowed).
     q_home : (6,) float, radians
+    setup : (v,) int, optional
+        Setup index of each row; default all 0. Stops are grouped by setup in both orders.
+    setup_change_s : float
+        Time (s) of one setup change.
 
     Returns
     -------
     VisitOrder
+        ``order`` numbers the rows across setups: setup 0's first, then setup 1's, …
     """
-    import fast_tsp
-
     q = np.asarray(qs, dtype=float)
     angles = np.asarray(turntable_rad, dtype=float)
-    kw = {
-        "q_home": q_home,
-        "turntable_rad": angles,
-        "turntable": turntable,
-        "turntable_home_rad": turntable_home_rad,
-        "v_max": v_max,
-        "a_max": a_max,
-        "settle_s": settle_s,
-        "capture_s": capture_s,
-    }
-    paper = cycle_time(q, paper_order, **kw)  # type: ignore[arg-type]
+    paper_rank = np.asarray(paper_order)
+    group = np.zeros(len(q), dtype=np.intp) if setup is None else np.asarray(setup)
+
+    def cycle(
+        rows_q: FloatArray, rank: ArrayLike, rows_a: FloatArray, rows_setup: ArrayLike | None
+    ) -> CycleTime:
+        return cycle_time(
+            rows_q,
+            rank,
+            v_max=v_max,
+            a_max=a_max,
+            settle_s=settle_s,
+            capture_s=capture_s,
+            q_home=q_home,
+            turntable_rad=rows_a,
+            turntable=turntable,
+            turntable_home_rad=turntable_home_rad,
+            setup=rows_setup,
+            setup_change_s=setup_change_s,
+        )
+
+    def costs(rows_q: FloatArray, rows_a: FloatArray) -> NDArray[np.int64]:
+        return move_costs_ms(
+            rows_q,
+            rows_a,
+            q_home,
+            turntable_home_rad=turntable_home_rad,
+            v_max=v_max,
+            a_max=a_max,
+            turntable=turntable,
+        )
+
+    paper = cycle(q, paper_rank, angles, group)
+    # One tour from home per setup, numbered on from the previous setup's.
+    rank = np.empty(len(q), dtype=np.intp)
+    done = 0
+    for s in np.unique(group):
+        rows = np.flatnonzero(group == s)
+        rank[rows] = done + _tour_rank(q[rows], angles[rows], paper_rank[rows], cycle, costs)
+        done += len(rows)
+    tsp = cycle(q, rank, angles, group)
+    return VisitOrder(tuple(int(r) for r in rank), tsp.visit, paper, tsp)
+
+
+def _tour_rank(
+    q: FloatArray,
+    angles: FloatArray,
+    paper_rank: NDArray[np.intp],
+    cycle: Callable[[FloatArray, ArrayLike, FloatArray, ArrayLike | None], CycleTime],
+    costs: Callable[[FloatArray, FloatArray], NDArray[np.int64]],
+) -> NDArray[np.intp]:
+    """Positions 0…v−1 of one setup's rows in the faster of its TSP tour from home and its
+    paper order; assumes validated input."""
+    paper = cycle(q, paper_rank, angles, None)
+    paper_pos = np.argsort(np.asarray(paper.visit, dtype=np.intp)).astype(np.intp)
     if len(q) < 3:  # every order of one or two stops takes the same time
-        return VisitOrder(tuple(int(r) for r in np.argsort(paper.visit)), paper.visit, paper, paper)
-    costs = move_costs_ms(
-        q,
-        angles,
-        q_home,
-        turntable_home_rad=turntable_home_rad,
-        v_max=v_max,
-        a_max=a_max,
-        turntable=turntable,
-    )
-    start = np.asarray(fast_tsp.greedy_nearest_neighbor(costs.tolist()), dtype=np.intp)
+        return paper_pos
+    import fast_tsp
+
+    c = costs(q, angles)
+    start = np.asarray(fast_tsp.greedy_nearest_neighbor(c.tolist()), dtype=np.intp)
     start = np.roll(start, -int(np.flatnonzero(start == 0)[0]))  # home first
-    tour = two_opt(costs, start)
+    tour = two_opt(c, start)
     visit = tour[1:] - 1  # drop home; nodes 1…v are rows 0…v−1
     rank = np.empty(len(q), dtype=np.intp)
     rank[visit] = np.arange(len(q))
-    tsp = cycle_time(q, rank, **kw)  # type: ignore[arg-type]
-    if tsp.total_s > paper.total_s:
-        return VisitOrder(tuple(int(r) for r in np.argsort(paper.visit)), paper.visit, paper, paper)
-    return VisitOrder(tuple(int(r) for r in rank), tsp.visit, paper, tsp)
+    return paper_pos if cycle(q, rank, angles, None).total_s > paper.total_s else rank

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from services.robot_bridge.cell import HOME_Q
 from services.robot_bridge.motion import A_MAX, V_MAX, cycle_time, move_time
 
 Z = np.zeros(6)
@@ -134,3 +135,27 @@ def test_cycle_time_adds_turntable_moves_serially_or_in_parallel():
     assert arm.total_s < par.total_s < serial.total_s
     with pytest.raises(ValueError, match="turntable_rad"):
         cycle_time(qs, [0, 1], turntable_rad=[0.0])
+
+
+def test_setups_are_visited_in_groups_through_home_with_a_change_time():
+    rng = np.random.default_rng(5)
+    q = np.asarray(HOME_Q) + rng.uniform(-0.5, 0.5, (6, 6))
+    angles = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0])
+    setup = np.array([1, 0, 1, 0, 1, 0])
+    order = np.arange(6)
+    kw = {"q_home": HOME_Q, "turntable_rad": angles}
+    t = cycle_time(q, order, setup=setup, setup_change_s=30.0, **kw)
+    assert t.visit == (1, 3, 5, 0, 2, 4)  # all of setup 0, then setup 1, each in its order
+    assert t.setup_changes == 1 and t.setup_change_s == 30.0
+    # home → setup 0 → home, the change, home → setup 1 → home: two cycles and the change
+    zero, one = (setup == 0), (setup == 1)
+    a = cycle_time(q[zero], order[zero], q_home=HOME_Q, turntable_rad=angles[zero])
+    b = cycle_time(q[one], order[one], q_home=HOME_Q, turntable_rad=angles[one])
+    assert t.total_s == pytest.approx(a.total_s + b.total_s + 30.0)
+    assert t.move_times_s == a.move_times_s + b.move_times_s
+    assert t.turntable_s == pytest.approx(a.turntable_s + b.turntable_s)
+    # a single setup, however numbered, changes nothing
+    same = cycle_time(q, order, setup=np.full(6, 1), **kw)
+    assert same.setup_changes == 0 and same.total_s == cycle_time(q, order, **kw).total_s
+    with pytest.raises(ValueError, match="setup"):
+        cycle_time(q, order, setup=np.full(6, -1))

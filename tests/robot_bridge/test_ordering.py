@@ -58,3 +58,19 @@ def test_paper_order_kept_when_already_best():
     qs = np.asarray(HOME_Q) + np.array([[0.1, 0, 0, 0, 0, 0], [0.2, 0, 0, 0, 0, 0]])
     got = tsp_order(qs, [0.0, 0.0], [1, 0], HOME_Q)
     assert got.order == (1, 0) and got.tsp == got.paper
+
+
+def test_tsp_keeps_setups_grouped_and_is_never_slower(stops):
+    qs, angles, paper = stops
+    setup = (np.arange(60) % 3 == 0).astype(int)  # every third stop needs the part flipped
+    order = tsp_order(qs, angles, paper, HOME_Q, setup=setup, setup_change_s=30.0)
+    assert sorted(order.order) == list(range(60))
+    visited = setup[list(order.visit)]
+    assert (np.diff(visited) >= 0).all()  # all setup-0 stops, then all setup-1 stops
+    assert list(order.paper.visit) == [*np.flatnonzero(setup == 0), *np.flatnonzero(setup == 1)]
+    assert order.tsp.setup_changes == order.paper.setup_changes == 1
+    assert order.tsp.total_s <= order.paper.total_s
+    # each setup's tour is the one found for its stops alone
+    rows = np.flatnonzero(setup == 1)
+    alone = tsp_order(qs[rows], angles[rows], paper[rows], HOME_Q)
+    assert [r for r in order.visit if setup[r] == 1] == [rows[i] for i in alone.visit]
