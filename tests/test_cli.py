@@ -138,6 +138,39 @@ def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsy
     assert "collisions checked" in text and "TSP order" in text and "% of the surface" in text
 
 
+def test_reach_flip_puts_the_rest_in_a_second_setup(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "p.json"
+    assert main(["plan", "cylinder", "--quiet", "--out", str(out), *FAST]) == 0
+    capsys.readouterr()
+    args = ["reach", str(out), "--turntable", "8", "--json"]
+    assert main(args) == 0
+    upright = json.loads(capsys.readouterr().out)
+    assert main([*args, "--flip", "--setup-change-s", "20"]) == 0
+    flip = json.loads(capsys.readouterr().out)
+    views = upright["viewpoints"]
+    assert [s["name"] for s in upright["setups"]] == ["upright"]
+    assert [s["name"] for s in flip["setups"]] == ["upright", "flipped"]
+    # the upright setup keeps what it reached; the flipped one takes (part of) the rest
+    first, second = flip["setups"]
+    assert first["viewpoints"] == upright["reachable"]
+    assert 0 < second["viewpoints"] <= len(upright["unreachable"])
+    assert flip["reachable"] == first["viewpoints"] + second["viewpoints"]
+    assert flip["reachable"] + len(flip["unreachable"]) == views
+    assert flip["unreachable_surface_share"] < upright["unreachable_surface_share"]
+    setup_of = {r["viewpoint"]: r["setup"] for r in flip["reached"]}
+    assert sorted(setup_of) == sorted(flip["tsp_visit"])
+    assert sum(s == "flipped" for s in setup_of.values()) == second["viewpoints"]
+    # one setup change, paid in both orders; visits grouped by setup in the TSP order
+    assert flip["setup_changes"] == 1 and flip["setup_change_s"] == 20.0
+    assert upright["setup_changes"] == 0
+    visited = [setup_of[v] for v in flip["tsp_visit"]]
+    assert visited == sorted(visited, key=["upright", "flipped"].index)
+    assert flip["tsp_cycle_time_s"] <= flip["cycle_time_s"]
+    assert main(["reach", str(out), "--turntable", "8", "--flip"]) == 0
+    text = capsys.readouterr().out
+    assert "setup upright:" in text and "setup flipped:" in text and "setup change" in text
+
+
 def test_plan_with_presegmentation_records_it_in_the_plan(tmp_path: Path) -> None:
     out = tmp_path / "plan.json"
     args = ["plan", "t_stiffener", "--quiet", "--out", str(out), "--presegment", "region-growing"]

@@ -253,9 +253,22 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
         "--fixture-mm",
         type=float,
         nargs=3,
-        default=(450.0, 0.0, 50.0),
         metavar=("X", "Y", "Z"),
-        help="part origin in the robot base (mm)",
+        help="fixture top (where the part stands) in the robot base, mm (default: 450 0 300, "
+        "a 300 mm pedestal)",
+    )
+    reach.add_argument(
+        "--flip",
+        action="store_true",
+        help="add a second setup, the part turned over onto its top face, for the viewpoints "
+        "the upright setup cannot reach (its bottom face, mostly)",
+    )
+    reach.add_argument(
+        "--setup-change-s",
+        type=float,
+        default=30.0,
+        help="time to turn the part over and reseat it, arm parked at home (default: 30 s, "
+        "an assumption)",
     )
     reach.add_argument(
         "--part", help="the part the plan was made for (default: the plan's part name)"

@@ -462,30 +462,59 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _reach(args: argparse.Namespace) -> int:
     """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle times."""
-    from services.robot_bridge.cell import HOME_Q, Cell, reachability
+    from services.robot_bridge.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell, reachability
     from services.robot_bridge.collision import CollisionScene
     from services.robot_bridge.ordering import tsp_order
 
     plan = Plan.model_validate_json(args.plan.read_text())
     fixture = np.eye(4)
-    fixture[:3, 3] = np.asarray(args.fixture_mm) * 1e-3  # mm at the edge, metres inside
+    if args.fixture_mm is None:
+        fixture[:3, 3] = DEFAULT_FIXTURE_M
+    else:
+        fixture[:3, 3] = np.asarray(args.fixture_mm) * 1e-3  # mm at the edge, metres inside
     cell = Cell.with_turntable(args.turntable, fixture=fixture)
-    scene = None
-    if not args.no_collision:
+    mesh = None
+    if args.flip or not args.no_collision:
         from vantage.parts import load_source, part_source
 
         part = args.part or plan.part.name
         mesh = load_source(part_source(part, args.units), repair=bool(plan.part.repairs))
-        scene = CollisionScene.for_cell(cell, mesh)
+    if args.flip:
+        assert mesh is not None
+        cell = cell.with_flip(float(mesh.bounds[1, 2]))  # rests on the top of its mesh's box
+    scene = None if args.no_collision else CollisionScene.for_cell(cell, mesh)
     reach = reachability(cell, plan, collisions=scene)
     ok = reach.reachable
     rank = np.argsort(np.argsort(reach.order[ok]))
-    order = tsp_order(reach.q[ok], reach.angle_rad[ok], rank, HOME_Q)
+    order = tsp_order(
+        reach.q[ok],
+        reach.angle_rad[ok],
+        rank,
+        HOME_Q,
+        setup=reach.setup_index[ok],
+        setup_change_s=args.setup_change_s,
+    )
     share = dict(zip(reach.viewpoint_ids.tolist(), reach.surface_share.tolist(), strict=True))
     area = plan.part.area_mm2
+    names = [u.name for u in cell.setups]
     result = {
         "viewpoints": len(plan.viewpoints),
         "reachable": int(reach.n_reachable),
+        "setups": [
+            {
+                "name": name,
+                "seat": np.round(u.seat, 6).tolist(),
+                "viewpoints": int((reach.setup_index == s).sum()),
+                "surface_share": round(float(reach.surface_share[reach.setup_index == s].sum()), 5),
+            }
+            for s, (name, u) in enumerate(zip(names, cell.setups, strict=True))
+        ],
+        "reached": [
+            {"viewpoint": int(v), "setup": names[s], "turntable_stop": int(a)}
+            for v, s, a in zip(
+                reach.viewpoint_ids[ok], reach.setup_index[ok], reach.angle_index[ok], strict=True
+            )
+        ],
         "unreachable": [
             {
                 "viewpoint": int(v),
@@ -500,6 +529,8 @@ def _reach(args: argparse.Namespace) -> int:
         "cycle_time_s": round(float(order.paper.total_s), 3),
         "moves_s": round(float(order.paper.moves_s), 3),
         "turntable_s": round(float(order.paper.turntable_s), 3),
+        "setup_changes": order.paper.setup_changes,
+        "setup_change_s": round(float(order.paper.setup_change_s), 3),
         "tsp_cycle_time_s": round(float(order.tsp.total_s), 3),
         "tsp_turntable_s": round(float(order.tsp.turntable_s), 3),
         "tsp_visit": [int(reach.viewpoint_ids[ok][i]) for i in order.visit],
@@ -514,10 +545,22 @@ def _reach(args: argparse.Namespace) -> int:
             f"(turntable stops used: {result['turntable_stops_used']}; {checked}); "
             f"{100 * reach.unreachable_share:.1f} % of the surface unreachable"
         )
+        if len(names) > 1:
+            for item in result["setups"]:
+                print(
+                    f"  setup {item['name']}: {item['viewpoints']} viewpoints "
+                    f"({100 * item['surface_share']:.1f} % of the surface)"
+                )
+        changes = (
+            f", {result['setup_changes']} setup change(s) {result['setup_change_s']:.0f} s"
+            if result["setup_changes"]
+            else ""
+        )
         print(
             f"cycle time, paper order {result['cycle_time_s']:.1f} s (moves "
-            f"{result['moves_s']:.1f} s, turntable {result['turntable_s']:.1f} s); TSP order "
-            f"{result['tsp_cycle_time_s']:.1f} s (turntable {result['tsp_turntable_s']:.1f} s)"
+            f"{result['moves_s']:.1f} s, turntable {result['turntable_s']:.1f} s{changes}); "
+            f"TSP order {result['tsp_cycle_time_s']:.1f} s (turntable "
+            f"{result['tsp_turntable_s']:.1f} s)"
         )
         for item in result["unreachable"]:
             print(
