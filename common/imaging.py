@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.camera import CameraModel
-from common.types import Bools, Points, Vectors
+from common.types import Bools, Footprint, Points, Vectors
 
 __all__ = ["ViewMasks", "paired_view_masks", "view_masks"]
 
@@ -40,6 +40,8 @@ def view_masks(
     max_incidence_rad: float,
     fov_margin_m: float = 0.0,
     dof_margin_m: float = 0.0,
+    footprint: Footprint = "circle",
+    ups: Vectors | None = None,
 ) -> ViewMasks:
     """Return which points each viewpoint images, occlusion aside.
 
@@ -57,7 +59,13 @@ def view_masks(
     max_incidence_rad : float, radians
         Largest angle between a point's normal and its ray to the camera.
     fov_margin_m, dof_margin_m : float, metres
-        Shrink the FOV radius and the DOF half-band, for planning with a margin.
+        Shrink the FOV radius (or the square's half-sides) and the DOF half-band, for planning
+        with a margin.
+    footprint : {"circle", "square"}
+        ``"circle"``: the paper's FOV circle, the inscribed circle of the ROI. ``"square"``: the
+        ROI rectangle itself (``camera.footprint_m``), its height along ``ups``.
+    ups : (v, 3) float, unit, optional
+        Image-up vector of each viewpoint, orthogonal to its direction; needed for the square.
 
     Returns
     -------
@@ -73,6 +81,8 @@ def view_masks(
         max_incidence_rad,
         fov_margin_m,
         dof_margin_m,
+        footprint,
+        None if ups is None else ups[:, None, :],
     )
 
 
@@ -86,6 +96,8 @@ def paired_view_masks(
     max_incidence_rad: float,
     fov_margin_m: float = 0.0,
     dof_margin_m: float = 0.0,
+    footprint: Footprint = "circle",
+    ups: Vectors | None = None,
 ) -> ViewMasks:
     """Like `view_masks`, but point ``i`` is tested only against viewpoint ``i``: (n,) masks."""
     return _masks(
@@ -96,6 +108,8 @@ def paired_view_masks(
         max_incidence_rad,
         fov_margin_m,
         dof_margin_m,
+        footprint,
+        ups,
     )
 
 
@@ -107,17 +121,43 @@ def _masks(
     max_incidence_rad: float,
     fov_margin_m: float,
     dof_margin_m: float,
+    footprint: Footprint = "circle",
+    ups: np.ndarray | None = None,
 ) -> ViewMasks:
     """Masks from camera-to-point vectors ``rel``; assumes broadcastable, validated input."""
     depth = np.sum(rel * axis, axis=-1)  # along the optical axis
     dist_sq = np.sum(rel * rel, axis=-1)
-    radial_sq = dist_sq - depth**2  # squared distance from the optical axis
     standoff = camera.standoff_m
-    # the FOV circle is given at the focal plane; a pinhole scales it with depth
-    radius = np.maximum((camera.fov_radius_m - fov_margin_m) * depth / standoff, 0.0)
-    in_fov = (depth > 0) & (radial_sq <= radius**2)
+    if footprint == "circle":
+        radial_sq = dist_sq - depth**2  # squared distance from the optical axis
+        # the FOV circle is given at the focal plane; a pinhole scales it with depth
+        radius = np.maximum((camera.fov_radius_m - fov_margin_m) * depth / standoff, 0.0)
+        in_fov = (depth > 0) & (radial_sq <= radius**2)
+    else:
+        in_fov = _in_rectangle(rel, axis, depth, camera, fov_margin_m, ups)
     in_dof = np.abs(depth - standoff) <= camera.dof_m / 2 - dof_margin_m
     # incidence: the angle between the normal and the ray back to the camera
     cos_inc = -np.sum(rel * normals, axis=-1) / np.sqrt(np.maximum(dist_sq, 1e-24))
     facing = cos_inc >= np.cos(max_incidence_rad)
     return ViewMasks(in_fov=in_fov, in_dof=in_dof, facing=facing)
+
+
+def _in_rectangle(
+    rel: np.ndarray,
+    axis: np.ndarray,
+    depth: np.ndarray,
+    camera: CameraModel,
+    fov_margin_m: float,
+    ups: np.ndarray | None,
+) -> np.ndarray:
+    """Whether each point falls in the ROI rectangle (width along right, height along up)."""
+    if ups is None:
+        raise ValueError("footprint 'square' needs ups: pass each viewpoint's image-up vector")
+    width, height = camera.footprint_m
+    scale = depth / camera.standoff_m  # the rectangle is given at the focal plane
+    right = np.cross(axis, ups)  # image x: right-handed with the axis and up
+    x = np.sum(rel * right, axis=-1)
+    y = np.sum(rel * ups, axis=-1)
+    half_w = np.maximum((width / 2 - fov_margin_m) * scale, 0.0)
+    half_h = np.maximum((height / 2 - fov_margin_m) * scale, 0.0)
+    return (depth > 0) & (np.abs(x) <= half_w) & (np.abs(y) <= half_h)

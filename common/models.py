@@ -5,9 +5,9 @@ Lengths are metres and angles radians unless a field's name says otherwise (``_m
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 from common.camera import CameraModel
 
@@ -27,14 +27,38 @@ PLAN_VERSION = 1
 
 Vec3 = tuple[float, float, float]
 SearchMethod = Literal["auto", "bo", "exp"]
+PlanMethod = Literal["paper", "cover"]
+FootprintShape = Literal["circle", "square"]
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class PlanSettings(_Model):
+class _Extended(_Model):
+    """A v1 model that gained fields after v1 shipped.
+
+    Those fields have defaults and are left out of the file while they hold them, so a plan made
+    without them is the same bytes as before and older readers still accept it.
+    """
+
+    #: Fields added after version 1 shipped, dropped from the dump while at their default.
+    _added: ClassVar[tuple[str, ...]] = ()
+
+    @model_serializer(mode="wrap")
+    def _drop_defaults(self, handler: Any) -> Any:
+        data = handler(self)
+        if isinstance(data, dict):
+            for name in self._added:
+                if getattr(self, name) == type(self).model_fields[name].default:
+                    data.pop(name, None)
+        return data
+
+
+class PlanSettings(_Extended):
     """Everything besides the part and camera that determines a plan."""
+
+    _added = ("method", "footprint", "ilp_seconds")
 
     seed: int = 0
     #: Stage-2 search for K: exponential, Bayesian optimisation, or chosen per patch.
@@ -51,6 +75,22 @@ class PlanSettings(_Model):
     regions: Annotated[int, Field(ge=1)] = 6
     #: Density of the independent verification sample (points per mm²).
     verify_points_per_mm2: Annotated[float, Field(gt=0)] = 10.0
+    #: How viewpoints are chosen: the paper's segmentation, or coverage-driven set cover.
+    method: PlanMethod = "paper"
+    #: What a view images: the paper's inscribed FOV circle, or the real (square) ROI, rolled
+    #: by the viewpoint's ``up``. Only the cover method plans for the square.
+    footprint: FootprintShape = "circle"
+    #: Cover method: seconds the ILP polish (HiGHS) may spend; 0 skips it.
+    ilp_seconds: Annotated[float, Field(ge=0)] = 0.0
+
+    @model_validator(mode="after")
+    def _check_method(self) -> PlanSettings:
+        if self.footprint != "circle" and self.method == "paper":
+            raise ValueError(
+                f"footprint {self.footprint!r} needs method 'cover': the paper's segmentation "
+                f"plans for the FOV circle only"
+            )
+        return self
 
 
 class PartInfo(_Model):
@@ -103,8 +143,10 @@ class PatchReport(_Model):
     splits: int
 
 
-class PlanMetrics(_Model):
+class PlanMetrics(_Extended):
     """What the plan achieves, measured; the coverage is verified independently of the plan."""
+
+    _added = ("candidates", "blind_mm2", "unplanned_mm2")
 
     viewpoints: int
     planar_patches: int
@@ -124,6 +166,14 @@ class PlanMetrics(_Model):
     occluded_viewpoints: tuple[int, ...]
     #: Segments halved because no clear viewpoint existed for them whole.
     occlusion_splits: int
+    #: Cover method: candidate viewpoints the set cover chose from.
+    candidates: int | None = None
+    #: Uncovered area (mm², verification sample) that no camera at the stand-off can image at
+    #: all: every direction within the incidence limit is blocked by the part (e.g. deep in a
+    #: blind hole). Measured by the cover method only.
+    blind_mm2: float | None = None
+    #: Uncovered area (mm²) that some direction could image: what the plan chose not to cover.
+    unplanned_mm2: float | None = None
 
 
 class Plan(_Model):
