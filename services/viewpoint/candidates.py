@@ -1,0 +1,320 @@
+"""Candidate viewpoints for coverage-driven planning, and the sparse matrix of what each images.
+
+A candidate looks at an *anchor*, a point of the planning sample, from one stand-off away with its
+focal plane through the anchor: along the anchor's normal, or tilted from it (for bores, inner
+corners and thin edges, where the normal view is blocked or sees one face only). With the square
+footprint each pose is offered at a few rolls; a roll moves nothing but the image's orientation,
+so the depth, incidence and line-of-sight tests are shared by the rolls of one pose.
+
+The coverage matrix has a row per point and a column per candidate. Only pairs that can interact
+are ever tested: an imaged point lies within the FOV cone and the DOF band, so within a sphere of
+``reach`` around the focal point; a k-d tree finds those pairs for all anchors at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from common.camera import CameraModel
+from common.coverage import footprint_radius_m
+from common.types import Footprint, Points, Vectors
+
+if TYPE_CHECKING:
+    from scipy.sparse import csc_matrix
+
+    from common.raycast import RayCaster
+
+__all__ = [
+    "CandidateSettings",
+    "Candidates",
+    "Poses",
+    "anchor_points",
+    "candidate_views",
+    "coverage_matrix",
+    "normal_spread",
+    "poses_at",
+]
+
+#: Distance (m) a reverse ray starts off its surface point, so it does not hit its own face.
+_RAY_START_M = 2e-5
+
+
+@dataclass(frozen=True)
+class CandidateSettings:
+    """Knobs of candidate generation."""
+
+    #: Spacing (m) of the anchors on the surface: about one anchor per spacing².
+    anchor_spacing_m: float = 1.0e-3
+    #: Tilts (deg) of the tilted variants from the anchor's normal.
+    tilts_deg: tuple[float, ...] = (25.0, 45.0)
+    #: Directions of tilt around the normal, per tilt.
+    azimuths: int = 4
+    #: Spacing (m) of the anchors that get tilted variants (coarser: they are many per anchor).
+    tilt_spacing_m: float = 2.0e-3
+    #: An anchor gets tilted variants when normals within its reach spread more than this (deg),
+    #: or when its normal view loses points to occlusion.
+    spread_deg: float = 15.0
+    #: Rolls per pose with the square footprint, spread over 0–90° (the square's symmetry).
+    rolls: int = 3
+
+
+@dataclass(frozen=True)
+class Poses:
+    """Camera poses looking at anchors: focal point on the anchor, one stand-off away."""
+
+    positions: Points  # (p, 3), metres
+    directions: Vectors  # (p, 3), unit, camera toward part
+    anchors: np.ndarray  # (p,) int64, planning-sample index of each pose's focal point
+    tilt_rad: np.ndarray  # (p,) float, angle from the anchor's normal
+
+    def __len__(self) -> int:
+        return len(self.anchors)
+
+    def concat(self, other: Poses) -> Poses:
+        """These poses followed by ``other``."""
+        return Poses(
+            np.vstack([self.positions, other.positions]),
+            np.vstack([self.directions, other.directions]),
+            np.concatenate([self.anchors, other.anchors]),
+            np.concatenate([self.tilt_rad, other.tilt_rad]),
+        )
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Candidate viewpoints: poses, each at one or more rolls (``ups``)."""
+
+    poses: Poses
+    ups: Vectors  # (c, 3), unit, image-up of each candidate
+    pose: np.ndarray  # (c,) int64, the pose of each candidate
+
+    def __len__(self) -> int:
+        return len(self.pose)
+
+    @property
+    def positions(self) -> Points:
+        """(c, 3) camera centres, metres."""
+        return self.poses.positions[self.pose]
+
+    @property
+    def directions(self) -> Vectors:
+        """(c, 3) optical axes."""
+        return self.poses.directions[self.pose]
+
+
+def anchor_points(points: Points, spacing_m: float, *, seed: int) -> np.ndarray:
+    """About one planning point per ``spacing_m``² of surface: the first, in a seeded random
+    order, of the points in each cube of side ``spacing_m``. Returns sorted indices."""
+    order = np.random.default_rng(seed).permutation(len(points))
+    keys = np.floor((points[order] - points.min(axis=0)) / spacing_m).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(order[first])
+
+
+def _tangent_frames(normals: Vectors) -> tuple[Vectors, Vectors]:
+    """Two unit tangents orthogonal to each normal (a fixed helper axis, so deterministic)."""
+    helper = np.where(
+        (np.abs(normals[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0, 1.0, 0])
+    )
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    return e1, np.cross(normals, e1)
+
+
+def poses_at(
+    points: Points,
+    normals: Vectors,
+    anchors: np.ndarray,
+    camera: CameraModel,
+    *,
+    tilts_rad: tuple[float, ...] = (),
+    azimuths: int = 6,
+) -> Poses:
+    """Poses looking at each anchor: along its normal (no tilts), or tilted by each of
+    ``tilts_rad`` toward ``azimuths`` directions around it."""
+    p, n = points[anchors], normals[anchors]
+    if not tilts_rad:
+        return Poses(p + n * camera.standoff_m, -n, anchors.astype(np.int64), np.zeros(len(p)))
+    e1, e2 = _tangent_frames(n)
+    views, tilts, owners = [], [], []
+    for tilt in tilts_rad:
+        for k in range(azimuths):
+            phi = 2 * math.pi * (k + 0.5 * (tilt != tilts_rad[0])) / azimuths
+            tangent = math.cos(phi) * e1 + math.sin(phi) * e2
+            views.append(math.cos(tilt) * n + math.sin(tilt) * tangent)  # toward the camera
+            tilts.append(np.full(len(p), tilt))
+            owners.append(anchors)
+    out = np.vstack(views)
+    anchor_ids = np.concatenate(owners).astype(np.int64)
+    return Poses(
+        points[anchor_ids] + out * camera.standoff_m, -out, anchor_ids, np.concatenate(tilts)
+    )
+
+
+def roll_ups(directions: Vectors, rolls: int) -> tuple[Vectors, np.ndarray]:
+    """``rolls`` image-up vectors per direction, spread over 0–90°; with the pose of each."""
+    from services.viewpoint.placement import up_vectors
+
+    base = up_vectors(directions)
+    right = np.cross(directions, base)
+    ups = [
+        math.cos(a) * base + math.sin(a) * right
+        for a in (math.pi / 2 * k / rolls for k in range(rolls))
+    ]
+    # candidate c = pose * rolls + roll
+    stacked = np.stack(ups, axis=1).reshape(-1, 3)
+    return stacked, np.repeat(np.arange(len(directions)), rolls)
+
+
+def candidate_views(poses: Poses, footprint: Footprint, rolls: int) -> Candidates:
+    """The candidates of ``poses``: one per pose for the circle, ``rolls`` per pose for the
+    square."""
+    from services.viewpoint.placement import up_vectors
+
+    if footprint == "circle":
+        return Candidates(poses, up_vectors(poses.directions), np.arange(len(poses)))
+    ups, pose = roll_ups(poses.directions, rolls)
+    return Candidates(poses, ups, pose)
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """Anchor–point pairs within reach, grouped by anchor (CSR)."""
+
+    indptr: np.ndarray  # (centres + 1,), pairs of centre a are indptr[a]:indptr[a + 1]
+    points: np.ndarray  # point index of each pair
+
+
+def _reach_pairs(points: Points, centres: Points, reach_m: float) -> _Pairs:
+    """Points within ``reach_m`` of each centre, as CSR over the centres."""
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(centres).sparse_distance_matrix(
+        cKDTree(points), reach_m, output_type="ndarray"
+    )  # every (centre, point) pair within reach, found in C
+    rows = near["i"].astype(np.int64)
+    order = np.lexsort((near["j"], rows))
+    counts = np.bincount(rows, minlength=len(centres))
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return _Pairs(indptr, near["j"][order].astype(np.int64))
+
+
+def _expand(pairs: _Pairs, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(owner, point) of every pair of each entry of ``anchors``; owner indexes ``anchors``."""
+    starts, ends = pairs.indptr[anchors], pairs.indptr[anchors + 1]
+    counts = ends - starts
+    owner = np.repeat(np.arange(len(anchors)), counts)
+    # position of each pair inside its anchor's run, added to the run's start
+    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, pairs.points[np.repeat(starts, counts) + offsets]
+
+
+def coverage_matrix(
+    candidates: Candidates,
+    sites: Points,
+    points: Points,
+    normals: Vectors,
+    camera: CameraModel,
+    caster: RayCaster,
+    *,
+    max_incidence_rad: float,
+    footprint: Footprint = "circle",
+    fov_margin_m: float = 0.0,
+    dof_margin_m: float = 0.0,
+) -> csc_matrix:
+    """Which points each candidate images in focus, unoccluded: a sparse (points × candidates)
+    boolean matrix.
+
+    The tests are those of `common.imaging.view_masks` (with the margins shrinking the
+    footprint and the DOF band) plus line of sight; rays are cast in one batch, from each point
+    toward the camera (the part is the only occluder, so only the first centimetres matter).
+    The focal point of every candidate is its anchor, which makes the reach sphere of a pose
+    that of its anchor.
+
+    Parameters
+    ----------
+    candidates : Candidates
+        Their anchors index ``sites``.
+    sites : (s, 3) float, metres
+        The points the candidates' anchors index (the planning sample).
+    points, normals : (n, 3) float, metres and unit
+        The points to test (the planning sample again, or any other).
+    caster : RayCaster
+        Over the part.
+    max_incidence_rad : float, radians
+    footprint : {"circle", "square"}
+    fov_margin_m, dof_margin_m : float, metres
+        Planning margins, as in `view_masks`.
+    """
+    from scipy.sparse import csc_matrix
+
+    poses = candidates.poses
+    half_dof = camera.dof_m / 2
+    radius = footprint_radius_m(camera, footprint)
+    reach = math.hypot(radius * (1 + half_dof / camera.standoff_m), half_dof) * (1 + 1e-9)
+    sites_used = np.unique(poses.anchors)
+    pairs = _reach_pairs(points, sites[sites_used], reach)
+    # pose → its anchor's row among sites_used
+    pose_ids, point_ids = _expand(pairs, np.searchsorted(sites_used, poses.anchors))
+
+    # depth, DOF and incidence: independent of the roll, so once per pose
+    rel = points[point_ids] - poses.positions[pose_ids]
+    axis = poses.directions[pose_ids]
+    depth = np.einsum("ij,ij->i", rel, axis)
+    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    keep = np.abs(depth - camera.standoff_m) <= half_dof - dof_margin_m
+    keep &= -np.einsum("ij,ij->i", rel, normals[point_ids]) >= dist * math.cos(max_incidence_rad)
+    # the circumscribed circle of the footprint bounds every roll's footprint
+    scale = depth / camera.standoff_m
+    radial_sq = dist**2 - depth**2
+    keep &= radial_sq <= ((radius - fov_margin_m) * scale) ** 2
+    pose_ids, point_ids, rel, axis, scale, dist = (
+        a[keep] for a in (pose_ids, point_ids, rel, axis, scale, dist)
+    )
+    radial_sq = radial_sq[keep]
+
+    # line of sight, one batch: from the point back toward the camera, blocked by any hit
+    # nearer than the camera
+    back = -rel / dist[:, None]
+    hit = caster.first_hit_distance(points[point_ids] + back * _RAY_START_M, back)
+    seen = hit >= dist - _RAY_START_M - 1e-5
+    pose_ids, point_ids, rel, axis, scale = (
+        a[seen] for a in (pose_ids, point_ids, rel, axis, scale)
+    )
+    radial_sq = radial_sq[seen]
+
+    n, c = len(points), len(candidates)
+    if footprint == "circle":  # one candidate per pose, the same index
+        return csc_matrix((np.ones(len(pose_ids), bool), (point_ids, pose_ids)), shape=(n, c))
+    # square: each roll of a pose keeps the pairs inside its rotated rectangle
+    rolls = len(candidates) // len(poses)
+    width, height = camera.footprint_m
+    rows, cols = [], []
+    for roll in range(rolls):
+        cand = pose_ids * rolls + roll
+        up = candidates.ups[cand]
+        x = np.einsum("ij,ij->i", rel, np.cross(axis, up))
+        y = np.einsum("ij,ij->i", rel, up)
+        inside = (np.abs(x) <= (width / 2 - fov_margin_m) * scale) & (
+            np.abs(y) <= (height / 2 - fov_margin_m) * scale
+        )
+        rows.append(point_ids[inside])
+        cols.append(cand[inside])
+    row, col = np.concatenate(rows), np.concatenate(cols)
+    return csc_matrix((np.ones(len(row), bool), (row, col)), shape=(n, c))
+
+
+def normal_spread(
+    points: Points, normals: Vectors, anchors: np.ndarray, radius_m: float
+) -> np.ndarray:
+    """Largest angle (rad) between each anchor's normal and the normals within ``radius_m``."""
+    pairs = _reach_pairs(points, points[anchors], radius_m)
+    owner, near = _expand(pairs, np.arange(len(anchors)))
+    cos = np.einsum("ij,ij->i", normals[anchors][owner], normals[near])
+    least = np.ones(len(anchors))
+    np.minimum.at(least, owner, cos)
+    return np.arccos(np.clip(least, -1.0, 1.0))

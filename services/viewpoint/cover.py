@@ -1,0 +1,269 @@
+"""Set cover over a sparse coverage matrix: lazy greedy, redundancy pruning, a two-for-one local
+search and an optional ILP polish.
+
+Every function takes the (points × candidates) boolean matrix of
+`services.viewpoint.candidates.coverage_matrix` and works on candidate indices; none has a clock
+or randomness inside except the ILP's time limit, so the same matrix gives the same selection.
+
+Notes
+-----
+Greedy set cover is within a factor ln(n) + 1 of the optimum (Chvátal 1979); the lazy variant
+(Minoux 1978) re-scores a candidate only when it reaches the top of the heap, exact because
+gains never grow.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from scipy.sparse import csc_matrix, csr_matrix
+
+__all__ = [
+    "CoverResult",
+    "greedy_cover",
+    "ilp_polish",
+    "improve_cover",
+    "merge_pairs",
+    "prune_redundant",
+    "relocate_views",
+    "solve_cover",
+]
+
+
+@dataclass(frozen=True)
+class CoverResult:
+    """A selection of candidates and what it leaves uncoverable."""
+
+    selected: np.ndarray  # (k,) int64, candidate indices, sorted
+    #: Points of the matrix no candidate covers (they are left out of the cover).
+    uncoverable: np.ndarray  # (u,) int64
+    #: Viewpoints after each phase: greedy, pruned, merged, ilp.
+    counts: dict[str, int]
+
+
+def greedy_cover(
+    matrix: csc_matrix, *, covered: np.ndarray | None = None, prefer: np.ndarray | None = None
+) -> np.ndarray:
+    """Lazy greedy set cover of every coverable, not yet ``covered`` point; candidate indices in
+    the order chosen.
+
+    Parameters
+    ----------
+    matrix : (n, c) sparse bool, CSC
+    covered : (n,) bool, optional
+        Points already covered (by an earlier selection); they earn no gain.
+    prefer : (c,) float, optional
+        Tie-break among equal gains, smaller first (e.g. the tilt); then the lower index.
+    """
+    indptr, indices = matrix.indptr, matrix.indices
+    done = np.zeros(matrix.shape[0], bool) if covered is None else covered.copy()
+    tie = np.zeros(matrix.shape[1]) if prefer is None else prefer
+    # initial gains: each candidate's points not yet covered
+    gains = np.diff(indptr) - matrix.T.dot(done.astype(np.int64))
+    heap = [(-int(g), float(tie[c]), int(c)) for c, g in enumerate(gains) if g > 0]
+    heapq.heapify(heap)
+    chosen = []
+    while heap:
+        _, t, c = heapq.heappop(heap)
+        rows = indices[indptr[c] : indptr[c + 1]]
+        gain = int(np.count_nonzero(~done[rows]))  # gains only shrink: re-score lazily
+        if gain == 0:
+            continue
+        if heap and gain < -heap[0][0]:
+            heapq.heappush(heap, (-gain, t, c))
+            continue
+        chosen.append(c)
+        done[rows] = True
+    return np.array(chosen, dtype=np.int64)
+
+
+def prune_redundant(matrix: csc_matrix, selected: np.ndarray) -> np.ndarray:
+    """Drop selected candidates whose every point another selected one covers too; the least
+    useful (fewest points only it covers) go first. Returns the kept indices, in order."""
+    sub = matrix[:, selected].tocsc()
+    counts = np.asarray(sub.sum(axis=1)).ravel()
+    keep = np.ones(len(selected), bool)
+    while True:
+        # points each kept view alone covers
+        alone = np.array(
+            [
+                np.count_nonzero(counts[sub.indices[sub.indptr[j] : sub.indptr[j + 1]]] == 1)
+                if keep[j]
+                else -1
+                for j in range(len(selected))
+            ]
+        )
+        free = np.flatnonzero(alone == 0)
+        if len(free) == 0:
+            return selected[keep]
+        # drop the one covering the fewest points, then recount (its points lose a cover)
+        sizes = np.diff(sub.indptr)[free]
+        j = int(free[np.argmin(sizes)])
+        keep[j] = False
+        counts[sub.indices[sub.indptr[j] : sub.indptr[j + 1]]] -= 1
+
+
+def merge_pairs(
+    matrix: csc_matrix,
+    selected: np.ndarray,
+    focal: np.ndarray,
+    *,
+    radius_m: float,
+    rows: csr_matrix | None = None,
+) -> np.ndarray:
+    """Local search: replace two nearby selected views by one candidate covering every point
+    only they cover, until no pair can be merged.
+
+    Parameters
+    ----------
+    focal : (c, 3) float, metres
+        Focal point of each candidate; pairs farther apart than ``radius_m`` are not tried.
+    rows : (n, c) sparse bool, CSR, optional
+        ``matrix`` in CSR form, when the caller has it already.
+    """
+    from scipy.spatial import cKDTree
+
+    rows = matrix.tocsr() if rows is None else rows
+    current = [int(c) for c in selected]
+    counts = np.zeros(matrix.shape[0], np.int64)
+    for c in current:
+        counts[matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]] += 1
+
+    def members(c: int) -> np.ndarray:
+        return matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]
+
+    tried: set[tuple[int, int]] = set()
+    improved = True
+    while improved:
+        improved = False
+        tree = cKDTree(focal[current])
+        pairs = sorted(tree.query_pairs(radius_m))
+        for a, b in pairs:
+            ca, cb = current[a], current[b]
+            if (ca, cb) in tried:
+                continue
+            tried.add((ca, cb))
+            ma, mb = members(ca), members(cb)
+            both = np.concatenate([ma, mb])
+            loss = counts.copy()
+            np.subtract.at(loss, both, 1)
+            need = np.unique(both[loss[both] == 0])  # points only these two cover
+            if len(need) == 0:
+                continue
+            hits = np.asarray(rows[need].sum(axis=0)).ravel()
+            able = np.flatnonzero(hits == len(need))
+            if len(able) == 0:
+                continue
+            new = int(able[0])
+            counts = loss
+            counts[members(new)] += 1
+            current = [c for c in current if c not in (ca, cb)] + [new]
+            improved = True
+            break
+    return np.array(sorted(current), dtype=np.int64)
+
+
+def relocate_views(matrix: csc_matrix, selected: np.ndarray, *, rows: csr_matrix) -> np.ndarray:
+    """One plateau move per view: replace it by a candidate that still covers every point only
+    it covers, choosing the one that also covers the most points their other views cover just
+    once — so later prunes and merges find those views redundant. The count never grows."""
+    current = selected.copy()
+    counts = np.zeros(matrix.shape[0], np.int64)
+    for c in current:
+        counts[matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]] += 1
+    for i, c in enumerate(current):
+        mine = matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]
+        alone = mine[counts[mine] == 1]
+        counts[mine] -= 1
+        if len(alone):  # candidates covering every point only this view covers
+            able = np.flatnonzero(np.asarray(rows[alone].sum(axis=0)).ravel() == len(alone))
+        else:
+            able = np.array([c])
+        score = (counts == 1).astype(np.int64) @ matrix[:, able]
+        best = int(able[np.argmax(score)])  # the first best: deterministic
+        current[i] = best
+        counts[matrix.indices[matrix.indptr[best] : matrix.indptr[best + 1]]] += 1
+    return current
+
+
+def ilp_polish(
+    matrix: csc_matrix, selected: np.ndarray, *, time_limit_s: float
+) -> np.ndarray | None:
+    """Minimum set cover by integer programming (HiGHS via `scipy.optimize.milp`) within a time
+    limit; the better selection if it beats ``selected``, else None.
+
+    Only candidates that cover some point take part. HiGHS stops at the limit with its best
+    solution so far, so a polish cut short can differ between machines of different speed.
+    """
+    from scipy.optimize import LinearConstraint, milp
+
+    cols = np.flatnonzero(np.diff(matrix.indptr) > 0)
+    sub = matrix[:, cols].astype(np.float64)
+    need = np.flatnonzero(np.diff(sub.tocsr().indptr) > 0)
+    sub = sub.tocsr()[need]
+    result = milp(
+        np.ones(len(cols)),
+        constraints=LinearConstraint(sub, lb=1.0, ub=np.inf),
+        integrality=np.ones(len(cols)),
+        bounds=(0, 1),
+        options={"time_limit": time_limit_s, "presolve": True},
+    )
+    if result.x is None:
+        return None
+    chosen = cols[result.x > 0.5]
+    return np.sort(chosen) if len(chosen) < len(selected) else None
+
+
+def improve_cover(
+    matrix: csc_matrix,
+    selected: np.ndarray,
+    focal: np.ndarray,
+    *,
+    merge_radius_m: float,
+    relocations: int = 3,
+) -> np.ndarray:
+    """Prune, merge pairs, then relocate-and-merge rounds while they pay: a cover no larger
+    than ``selected`` (which must cover every coverable point of ``matrix``)."""
+    rows = matrix.tocsr()
+    best = prune_redundant(matrix, selected)
+    best = merge_pairs(matrix, best, focal, radius_m=merge_radius_m, rows=rows)
+    best = prune_redundant(matrix, best)
+    for _ in range(relocations):
+        moved = prune_redundant(matrix, relocate_views(matrix, best, rows=rows))
+        moved = merge_pairs(matrix, moved, focal, radius_m=merge_radius_m, rows=rows)
+        moved = prune_redundant(matrix, moved)
+        if len(moved) >= len(best):
+            break
+        best = moved
+    return np.sort(best)
+
+
+def solve_cover(
+    matrix: csc_matrix,
+    focal: np.ndarray,
+    *,
+    merge_radius_m: float,
+    prefer: np.ndarray | None = None,
+    relocations: int = 3,
+    ilp_seconds: float = 0.0,
+) -> CoverResult:
+    """Greedy, then `improve_cover`, then (optionally) the ILP polish: a small selection
+    covering every coverable point of ``matrix``."""
+    coverable = np.diff(matrix.tocsr().indptr) > 0
+    greedy = greedy_cover(matrix, prefer=prefer)
+    counts = {"greedy": len(greedy)}
+    best = improve_cover(
+        matrix, greedy, focal, merge_radius_m=merge_radius_m, relocations=relocations
+    )
+    counts["improved"] = len(best)
+    if ilp_seconds > 0:
+        better = ilp_polish(matrix, best, time_limit_s=ilp_seconds)
+        if better is not None:
+            best = better
+        counts["ilp"] = len(best)
+    return CoverResult(np.sort(best), np.flatnonzero(~coverable), counts)
