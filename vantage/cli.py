@@ -66,6 +66,24 @@ def _parser() -> argparse.ArgumentParser:
         help="units of the mesh file (required for files)",
     )
     _add_plan_options(plan)
+    plan.add_argument(
+        "--method",
+        choices=["paper", "cover"],
+        default="paper",
+        help="paper: the paper's segmentation (default); cover: coverage-driven set cover",
+    )
+    plan.add_argument(
+        "--footprint",
+        choices=["circle", "square"],
+        default="circle",
+        help="what a view images: the FOV circle (default) or the square ROI (--method cover)",
+    )
+    plan.add_argument(
+        "--ilp-seconds",
+        type=float,
+        default=0.0,
+        help="with --method cover: time limit of the ILP polish (default: 0, skipped)",
+    )
     plan.add_argument("--out", type=Path, default=Path("plan.json"), help="plan JSON to write")
     plan.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
     plan.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
@@ -88,6 +106,14 @@ def _parser() -> argparse.ArgumentParser:
         help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
     )
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument(
+        "--methods",
+        help="compare planning methods side by side, e.g. paper,cover (default: paper only)",
+    )
+    bench.add_argument(
+        "--footprints",
+        help="with --methods: footprints to compare, e.g. circle,square (default: circle)",
+    )
     bench.add_argument(
         "--cluster",
         action="store_true",
@@ -342,6 +368,9 @@ def _plan(args: argparse.Namespace) -> int:
         points_per_fov=args.points_per_fov,
         max_incidence_deg=args.max_incidence_deg,
         regions=args.regions,
+        method=args.method,
+        footprint=args.footprint,
+        ilp_seconds=args.ilp_seconds,
     )
     with stage_progress(source.name, enabled=not args.quiet) as progress:
         run = plan_part(
@@ -360,6 +389,15 @@ def _plan(args: argparse.Namespace) -> int:
 
         export_scene(run, mesh, args.scene)
     m = run.plan.metrics
+    if settings.method == "cover":
+        print(
+            f"{source.name}: {m.viewpoints} viewpoints ({settings.footprint}) from "
+            f"{m.candidates} candidates, verified coverage {m.coverage:.2%} "
+            f"({m.uncovered_mm2:.1f} mm² uncovered: {m.blind_mm2:.1f} mm² blind, "
+            f"{m.unplanned_mm2:.1f} mm² left out), planned in {run.planning_seconds:.2f} s"
+        )
+        print(f"wrote {args.out} and {timing_path}" + (f" and {args.plot}" if args.plot else ""))
+        return 0
     print(
         f"{source.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
         f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "

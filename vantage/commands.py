@@ -291,13 +291,18 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     from common.raycast import RayCaster
     from common.seeding import derive_seed
     from vantage.parts import load_source, part_source
-    from vantage.pipeline import PlanRun, sample_stage
+    from vantage.pipeline import PlanRun, cover_sample_stage, sample_stage
 
     # a part planned with --repair has the repairs noted in the plan: reload it the same way
     mesh = load_source(part_source(part, units), repair=bool(plan.part.repairs))
-    sample = sample_stage(mesh, plan.camera, plan.settings)
+    if plan.settings.method == "cover":
+        sample = cover_sample_stage(mesh, plan.settings)
+    else:
+        sample = sample_stage(mesh, plan.camera, plan.settings)
     positions = np.array([v.position for v in plan.viewpoints])
     directions = np.array([v.direction for v in plan.viewpoints])
+    ups = np.array([v.up for v in plan.viewpoints])
+    footprint = plan.settings.footprint
     caster = RayCaster.for_mesh(mesh)
     max_inc = math.radians(plan.settings.max_incidence_deg)
     coverage = verify_coverage(
@@ -309,6 +314,8 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
         max_incidence_rad=max_inc,
         density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
         seed=derive_seed(plan.settings.seed, 5),
+        footprint=footprint,
+        ups=ups,
     )
     views, points = imaged_pairs(
         positions,
@@ -318,6 +325,8 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
         plan.camera,
         caster,
         max_incidence_rad=max_inc,
+        footprint=footprint,
+        ups=ups,
     )
     view_of_point = np.zeros(len(sample), dtype=np.int64)
     view_of_point[points[::-1]] = views[::-1]  # the first viewpoint that images each point

@@ -3,6 +3,10 @@ occlusion → regions and order → verified coverage.
 
 `vantage plan` runs it in process; the cluster's job DAG runs the same stage functions.
 Each stage is a pure function of its inputs and a seed derived from the job seed.
+
+With ``settings.method == "cover"`` the middle stages are replaced by one, `cover_stage`:
+coverage-driven selection from candidate viewpoints (`services.viewpoint.coverage_plan`), then the
+same regions, order and verified coverage (`finish_cover`). It runs in process only.
 """
 
 from __future__ import annotations
@@ -21,18 +25,29 @@ from common.imaging import paired_view_masks
 from common.mesh import InspectionMesh
 from common.models import PartInfo, PatchReport, Plan, PlanMetrics, PlanSettings, Viewpoint
 from common.raycast import RayCaster
-from common.sampling import SurfaceSample, planning_density, poisson_disk_sample, sample_spacing
+from common.sampling import (
+    SurfaceSample,
+    planning_density,
+    poisson_disk_sample,
+    sample_spacing,
+    uniform_sample,
+)
 from common.seeding import derive_seed
 from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
 from services.segmenter.planar import PlanarSegmentation, segment_planar
+from services.viewpoint.coverage_plan import CoverPlan, CoverSettings, blind_mask, plan_by_cover
 from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_views
 from services.viewpoint.placement import up_vectors
 from services.viewpoint.regions import assign_regions, traversal_order
 
 __all__ = [
+    "COVER_STAGES",
     "STAGES",
     "Finished",
     "PlanRun",
+    "cover_sample_stage",
+    "cover_stage",
+    "finish_cover",
     "finish_stage",
     "fov_stage",
     "plan_part",
@@ -44,8 +59,17 @@ __all__ = [
 #: Stage names, in order, as reported in timings and progress.
 STAGES = ("sample", "planar", "fov", "viewpoints", "regions", "coverage")
 
+#: Stage names of the cover method, in order.
+COVER_STAGES = ("sample", "cover", "regions", "coverage")
+
 #: Seed streams, so each stage's randomness is independent of the others'.
 _SAMPLE, _PLANAR, _FOV, _OCCLUSION, _REGIONS, _VERIFY = range(6)
+#: Seed streams of the cover method: its planning sample, anchors and repair check sample.
+_COVER_SAMPLE, _ANCHORS, _CHECK = 6, 7, 8
+
+#: Planning sample density of the cover method (points per mm²): dense enough that covering it
+#: with the planning margins (`CoverSettings`) leaves little between the points uncovered.
+COVER_POINTS_PER_MM2 = 3.0
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -79,7 +103,8 @@ def plan_part(
     software: str = "vantage",
     progress: Progress = _no_progress,
 ) -> PlanRun:
-    """Plan the inspection of ``mesh`` with ``camera``: the paper's method, made strict.
+    """Plan the inspection of ``mesh`` with ``camera``: the paper's method, made strict, or
+    (``settings.method == "cover"``) coverage-driven selection.
 
     The same mesh, camera and settings (seed included) give the same plan, byte for byte.
     """
@@ -93,6 +118,19 @@ def plan_part(
         timings[name] = time.perf_counter() - start
         progress(name, steps, steps)
 
+    if settings.method == "cover":
+        with stage("sample"):
+            sample = cover_sample_stage(mesh, settings)
+        caster = RayCaster.for_mesh(mesh)
+        with stage("cover"):
+            cover = cover_stage(mesh, caster, sample, camera, settings)
+        finished = finish_cover(
+            mesh, caster, sample, cover, camera, settings, software=software, timer=stage
+        )
+        no_patches = np.zeros(len(sample), dtype=np.int64)
+        return PlanRun(
+            finished.plan, timings, sample, no_patches, finished.view_of_point, finished.coverage
+        )
     with stage("sample"):
         sample = sample_stage(mesh, camera, settings)
     with stage("planar"):
@@ -203,6 +241,50 @@ def views_stage(
             theta_max_rad=math.radians(settings.theta_max_deg),
         ),
         seed=derive_seed(settings.seed, _OCCLUSION, patch),
+    )
+
+
+def cover_sample_stage(mesh: InspectionMesh, settings: PlanSettings) -> SurfaceSample:
+    """Stage "sample" of the cover method: a Poisson-disk sample at `COVER_POINTS_PER_MM2`."""
+    return poisson_disk_sample(
+        mesh, COVER_POINTS_PER_MM2 * 1e6, seed=derive_seed(settings.seed, _COVER_SAMPLE)
+    )
+
+
+def cover_settings(settings: PlanSettings) -> CoverSettings:
+    """The cover method's knobs for these plan settings."""
+    return CoverSettings(
+        max_incidence_rad=math.radians(settings.max_incidence_deg),
+        footprint=settings.footprint,
+        ilp_seconds=settings.ilp_seconds,
+    )
+
+
+def cover_stage(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    sample: SurfaceSample,
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> CoverPlan:
+    """Stage "cover": candidates, coverage matrix, set cover and repair over the whole part.
+
+    The repair checks a uniform sample at the verification density seeded apart from the
+    verifier's, so the verified coverage stays an independent measurement. To shard it by
+    region, see `services.viewpoint.coverage_plan`.
+    """
+    check = uniform_sample(
+        mesh, settings.verify_points_per_mm2 * 1e6, seed=derive_seed(settings.seed, _CHECK)
+    )
+    return plan_by_cover(
+        sample.points,
+        sample.normals,
+        check.points,
+        check.normals,
+        camera,
+        caster,
+        cover_settings(settings),
+        seed=derive_seed(settings.seed, _ANCHORS),
     )
 
 
@@ -318,6 +400,126 @@ def finish_stage(
         metrics=metrics,
     )
     return Finished(plan, view_of_point, coverage)
+
+
+def finish_cover(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    sample: SurfaceSample,
+    cover: CoverPlan,
+    camera: CameraModel,
+    settings: PlanSettings,
+    *,
+    software: str,
+    timer: Callable[..., AbstractContextManager[None]] = _untimed,
+) -> Finished:
+    """Stages "regions" and "coverage" of the cover method: the plan, with blind spots.
+
+    The same regions, visiting order and verification as `finish_stage`, with the plan's
+    footprint and rolls. Uncovered verification points are then split into *blind* ones, which
+    no camera at the stand-off can image (`blind_mask`), and the rest, which the plan left out.
+    """
+    seed = settings.seed
+    max_inc = math.radians(settings.max_incidence_deg)
+    positions, directions, ups = cover.positions, cover.directions, cover.ups
+    with timer("regions"):
+        regions = assign_regions(
+            positions, directions, k=settings.regions, seed=derive_seed(seed, _REGIONS)
+        )
+        order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
+
+    with timer("coverage"):
+        coverage = verify_coverage(
+            mesh,
+            positions,
+            directions,
+            camera,
+            caster,
+            max_incidence_rad=max_inc,
+            density_per_m2=settings.verify_points_per_mm2 * 1e6,
+            seed=derive_seed(seed, _VERIFY),
+            footprint=settings.footprint,
+            ups=ups,
+        )
+        missed = np.flatnonzero(~coverage.covered)
+        normals = mesh.face_normals[_faces_of(caster, coverage.points[missed])]
+        blind = blind_mask(
+            coverage.points[missed], normals, camera, caster, max_incidence_rad=max_inc
+        )
+    per_point_mm2 = coverage.area_m2 * 1e6 / max(coverage.samples, 1)
+    blind_mm2 = round(float(blind.sum()) * per_point_mm2, 3)
+    uncovered_mm2 = round(coverage.uncovered_m2 * 1e6, 3)
+
+    view_of_point = cover.view_of_point
+    points, sample_normals = sample.points, sample.normals
+    imaged = paired_view_masks(
+        positions[view_of_point],
+        directions[view_of_point],
+        points,
+        sample_normals,
+        camera,
+        max_incidence_rad=max_inc,
+        footprint=settings.footprint,
+        ups=ups[view_of_point],
+    ).imaged
+    imaged &= caster.line_of_sight(positions[view_of_point], points)
+    k = len(positions)
+    counts = np.bincount(view_of_point, minlength=k)
+    inside = np.bincount(view_of_point, weights=imaged, minlength=k)
+    width, height = camera.footprint_m
+    area = camera.fov_area_m2 if settings.footprint == "circle" else width * height
+    density = len(points) / mesh.area_m2
+    cv = float(np.sum(counts - inside) / max(len(points), 1))
+    pe = float(np.mean(inside / (density * area))) if k else 0.0
+    viewpoints = tuple(
+        Viewpoint(
+            id=i,
+            position=_vec(positions[i]),
+            direction=_vec(directions[i]),
+            up=_vec(ups[i]),
+            focus_distance=camera.standoff_m,
+            region=regions.name_of(i),
+            order=int(order[i]),
+            planar_patch=0,
+            points=int(counts[i]),
+            tilt_deg=round(math.degrees(float(cover.tilt_rad[i])), 6),
+        )
+        for i in range(k)
+    )
+    metrics = PlanMetrics(
+        viewpoints=k,
+        planar_patches=0,
+        sample_points=len(points),
+        coverage=round(coverage.coverage, 6),
+        uncovered_mm2=uncovered_mm2,
+        constraint_violation=round(cv, 6),
+        packing_efficiency=round(pe, 6),
+        planar_iterations=0,
+        planar_tried_k=(),
+        fov_iterations=0,
+        patches=(),
+        occluded_viewpoints=(),
+        occlusion_splits=0,
+        candidates=cover.candidates,
+        blind_mm2=blind_mm2,
+        unplanned_mm2=round(max(uncovered_mm2 - blind_mm2, 0.0), 3),
+    )
+    plan = Plan(
+        software=software,
+        part=_part_info(mesh),
+        camera=camera,
+        settings=settings,
+        viewpoints=viewpoints,
+        metrics=metrics,
+    )
+    return Finished(plan, view_of_point, coverage)
+
+
+def _faces_of(caster: RayCaster, points: np.ndarray) -> np.ndarray:
+    """The face each point lies on (nearest face)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return caster.closest_faces(points)
 
 
 def _patch_of_views(placed: list[PlacedView], patch_labels: np.ndarray) -> np.ndarray:

@@ -165,6 +165,15 @@ class Dispatcher:
     # -- handlers ----------------------------------------------------------------------------
 
     def _submit(self, request: SubmitRequest) -> Message:
+        if request.settings.method != "paper":
+            raise WireError(
+                ErrorReply(
+                    error="refused",
+                    message=f"method {request.settings.method!r} runs in process only: use "
+                    f"`vantage plan --method {request.settings.method}`; the cluster runs the "
+                    f"paper method",
+                )
+            )
         try:
             blobs = job_request_blobs(request)
         except ValueError as exc:

@@ -56,10 +56,10 @@ class CoverSettings:
     footprint: Footprint = "circle"
     candidates: CandidateSettings = field(default_factory=CandidateSettings)
     #: Planning margins: the footprint shrunk by this (m) and the DOF half-band narrowed.
-    fov_margin_m: float = 0.25e-3
-    dof_margin_m: float = 0.25e-3
+    fov_margin_m: float = 0.1e-3
+    dof_margin_m: float = 0.1e-3
     #: Planning margin on the incidence limit (rad).
-    incidence_margin_rad: float = math.radians(2.0)
+    incidence_margin_rad: float = 0.01
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
     #: Rounds of the repair against the check sample.
