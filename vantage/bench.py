@@ -32,7 +32,20 @@ from common.models import PlanSettings
 from vantage.parts import PAPER_VIEWPOINTS, bundled_parts, read_manifest
 from vantage.pipeline import STAGES, plan_part
 
-__all__ = ["CLUSTER_TARGETS", "bench_cluster", "bench_parts", "bench_table2", "run_bench"]
+__all__ = [
+    "CLUSTER_TARGETS",
+    "COVERING_DENSITY",
+    "bench_cluster",
+    "bench_methods",
+    "bench_parts",
+    "bench_table2",
+    "covering_bound",
+    "run_bench",
+]
+
+#: Thinnest covering density of the plane: 2π/√27 for equal circles (Kershner 1939); squares
+#: tile, so 1.
+COVERING_DENSITY = {"circle": 2 * math.pi / math.sqrt(27), "square": 1.0}
 
 
 def bench_parts(
@@ -66,6 +79,107 @@ def bench_parts(
             }
         )
     return rows
+
+
+def covering_bound(area_m2: float, camera: CameraModel, footprint: str) -> float:
+    """Views a flat surface of ``area_m2`` needs at least: covering density × area / footprint
+    area (1.2092 × A / (π r²) for the circle, A / (w h) for the square)."""
+    width, height = camera.footprint_m
+    each = camera.fov_area_m2 if footprint == "circle" else width * height
+    return COVERING_DENSITY[footprint] * area_m2 / each
+
+
+def bench_methods(
+    specs: list[Any],
+    camera: CameraModel,
+    settings: PlanSettings,
+    methods: tuple[str, ...],
+    footprints: tuple[str, ...],
+) -> list[dict[str, Any]]:
+    """Plan each part with each method and footprint (the paper method with the circle only);
+    one row per plan: viewpoints, viewpoints per covering bound, verified coverage, time."""
+    rows = []
+    for spec in specs:
+        mesh = spec() if callable(spec) else spec.load()
+        for method in methods:
+            for footprint in footprints:
+                if method == "paper" and footprint != "circle":
+                    continue
+                plan_settings = settings.model_copy(
+                    update={"method": method, "footprint": footprint}
+                )
+                run = plan_part(mesh, camera, plan_settings)
+                m = run.plan.metrics
+                bound = covering_bound(mesh.area_m2, camera, footprint)
+                rows.append(
+                    {
+                        "part": mesh.name,
+                        "method": method,
+                        "footprint": footprint,
+                        "area_mm2": round(mesh.area_m2 * 1e6, 1),
+                        "viewpoints": m.viewpoints,
+                        "covering_bound": round(bound, 2),
+                        "viewpoints_per_bound": round(m.viewpoints / bound, 3),
+                        "coverage": m.coverage,
+                        "uncovered_mm2": m.uncovered_mm2,
+                        "blind_mm2": m.blind_mm2,
+                        "candidates": m.candidates,
+                        "seconds": {k: round(v, 4) for k, v in run.timings.items()},
+                        "planning_seconds": round(run.planning_seconds, 4),
+                    }
+                )
+    return rows
+
+
+def _print_methods(rows: list[dict[str, Any]]) -> None:
+    columns = (
+        "part",
+        "method",
+        "footprint",
+        "views",
+        "bound",
+        "views/bound",
+        "coverage",
+        "blind mm²",
+        "plan s",
+        "verify s",
+    )
+    cells = [
+        [
+            r["part"],
+            r["method"],
+            r["footprint"],
+            str(r["viewpoints"]),
+            f"{r['covering_bound']:.1f}",
+            f"{r['viewpoints_per_bound']:.2f}",
+            f"{r['coverage']:.3%}",
+            "–" if r["blind_mm2"] is None else f"{r['blind_mm2']:.2f}",
+            f"{r['planning_seconds']:.2f}",
+            f"{r['seconds'].get('coverage', 0.0):.2f}",
+        ]
+        for r in rows
+    ]
+    totals: dict[tuple[str, str], int] = {}
+    for r in rows:
+        key = (r["method"], r["footprint"])
+        totals[key] = totals.get(key, 0) + r["viewpoints"]
+    for (method, footprint), total in totals.items():
+        cells.append(["all", method, footprint, str(total), "", "", "", "", "", ""])
+    _print_table("vantage bench: methods and footprints side by side", columns, cells)
+
+
+def _summary_by_method(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per method and footprint: total viewpoints, least coverage, slowest plan."""
+    out: dict[str, Any] = {}
+    for r in rows:
+        entry = out.setdefault(
+            f"{r['method']}/{r['footprint']}",
+            {"viewpoints": 0, "min_coverage": 1.0, "max_planning_seconds": 0.0},
+        )
+        entry["viewpoints"] += r["viewpoints"]
+        entry["min_coverage"] = min(entry["min_coverage"], r["coverage"])
+        entry["max_planning_seconds"] = max(entry["max_planning_seconds"], r["planning_seconds"])
+    return out
 
 
 def bench_table2(
@@ -853,6 +967,20 @@ def run_bench(args: argparse.Namespace) -> int:
         specs.append(GENERATED["hollow_cylinder_100k"])
     _warm_up(camera, settings)
     result = {"camera": camera.name, "seed": args.seed}
+    methods = getattr(args, "methods", None)
+    footprints = getattr(args, "footprints", None)
+    if methods or footprints:
+        compared = bench_methods(
+            specs,
+            camera,
+            settings,
+            tuple((methods or "paper,cover").split(",")),
+            tuple((footprints or "circle").split(",")),
+        )
+        result["methods"] = compared
+        result["summary"] = _summary_by_method(compared)
+        _print_methods(compared)
+        return _emit(result, args.json_out)
     rows = bench_parts(specs, camera, settings)
     result["parts"] = rows
     if rows:
