@@ -1,0 +1,77 @@
+"""Coverage-driven planning (``method="cover"``) on real and generated parts: verified coverage,
+fewer viewpoints than the paper method, determinism, honest blind spots."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from common.camera import CameraModel
+from common.models import Plan, PlanSettings
+from services.viewpoint.cover import greedy_cover, prune_redundant
+from vantage.parts import bundled_parts
+from vantage.pipeline import plan_part
+from vantage.shapes import GENERATED
+
+CAM = CameraModel.preset("paper")
+#: Viewpoints of the paper method at the default settings (``vantage bench``, seed 0).
+PAPER_VIEWPOINTS = {"sphere": 42, "bulkhead": 53}
+
+
+def _cover(mesh, footprint="circle", seed=0):
+    return plan_part(mesh, CAM, PlanSettings(method="cover", footprint=footprint, seed=seed))
+
+
+def test_greedy_and_prune_on_a_hand_made_cover():
+    # points 0-3; candidate 0 covers {0,1}, 1 covers {2,3}, 2 covers {0,1,2}, 3 covers {1}
+    m = sp.csc_matrix(
+        np.array([[1, 0, 1, 0], [1, 0, 1, 1], [0, 1, 1, 0], [0, 1, 0, 0]], dtype=bool)
+    )
+    chosen = greedy_cover(m)
+    assert chosen.tolist() == [2, 1]
+    assert sorted(prune_redundant(m, np.array([0, 1, 2, 3])).tolist()) in ([1, 2], [0, 1])
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_VIEWPOINTS))
+@pytest.mark.parametrize("footprint", ["circle", "square"])
+def test_real_parts_are_covered_with_fewer_views_than_the_paper(name, footprint):
+    run = _cover(bundled_parts()[name].load(), footprint)
+    m = run.plan.metrics
+    assert m.coverage >= 0.999
+    assert m.viewpoints < PAPER_VIEWPOINTS[name]
+    assert run.plan.settings.method == "cover" and run.plan.settings.footprint == footprint
+    assert m.blind_mm2 is not None and m.blind_mm2 + m.unplanned_mm2 == pytest.approx(
+        m.uncovered_mm2, abs=2e-3
+    )
+    # every downstream field is there: a permutation of visiting order, unit up ⟂ direction
+    views = run.plan.viewpoints
+    assert sorted(v.order for v in views) == list(range(len(views)))
+    d, up = np.array([v.direction for v in views]), np.array([v.up for v in views])
+    np.testing.assert_allclose(np.sum(d * up, axis=1), 0.0, atol=1e-9)
+
+
+def test_blind_hole_bottom_walls_are_reported_blind_and_plans_repeat_byte_for_byte():
+    mesh = GENERATED["blind_hole_block"]()
+    run = _cover(mesh)
+    m = run.plan.metrics
+    assert m.blind_mm2 > 1.0  # deep in the 3 mm × 15 mm hole no direction is clear
+    assert m.blind_mm2 <= m.uncovered_mm2 + 1e-9
+    assert m.unplanned_mm2 <= 0.001 * mesh.area_m2 * 1e6  # what can be seen is covered
+    # the blind points lie inside the hole
+    missed = run.coverage.points[~run.coverage.covered]
+    assert np.all(np.abs(missed[:, :2]) <= 1.5e-3 + 1e-6)
+    text = run.plan.to_json()
+    assert Plan.model_validate_json(text).to_json() == text
+    assert _cover(mesh).plan.to_json() == text  # same seed, same bytes
+    assert json.loads(text)["settings"]["method"] == "cover"
+
+
+@pytest.mark.parametrize("name", ["twisted_blade", "bracket", "channel", "torus"])
+def test_generated_parts_are_covered_or_their_blind_area_reported(name):
+    mesh = GENERATED[name]()
+    m = _cover(mesh).plan.metrics
+    assert m.unplanned_mm2 <= 0.001 * mesh.area_m2 * 1e6
+    assert m.coverage >= 0.999 or m.blind_mm2 > 0
