@@ -41,6 +41,8 @@ class ExecuteSettings(_Model):
     order: Literal["paper", "tsp"] = "paper"
     #: Equally spaced turntable stops tried for viewpoints the arm cannot reach at 0°; 1 = none.
     turntable_stops: Annotated[int, Field(ge=1, le=72)] = 8
+    #: Image what the upright part hides (its bottom) in a second setup, turned over.
+    flip: bool = True
     #: Check arm and camera against part, fixture and table before every motion.
     collision_check: bool = True
     #: Side of the simulated image (px); the real ROI is larger, the field of view the same.
@@ -53,11 +55,13 @@ class RobotCommand(_Model):
     v: Literal[1] = 1
     job_id: str
     step: int
-    command: Literal["moveJ", "stopJ", "turntable", "lights", "capture"]
+    command: Literal["moveJ", "stopJ", "turntable", "lights", "capture", "setup"]
     #: Target joints (rad) for moveJ.
     q: Vec | None = None
     #: Target turntable angle (rad).
     angle: float | None = None
+    #: The part placement asked for (the arm parks at home while the part is placed).
+    setup: str | None = None
     speed: float | None = None
     acceleration: float | None = None
     #: LED levels for lights, run-length text: ``"0*100,255*284"`` (level*count, ring order).
@@ -98,6 +102,7 @@ class CaptureRecord(_Model):
     up: Vec
     q: Vec
     turntable_rad: float
+    setup: str
     #: LED levels at the capture, run-length text as in `RobotCommand`.
     levels: str
     #: Share of the image's pixels that show surface in focus.
@@ -112,6 +117,7 @@ class StepReport(_Model):
     viewpoint_id: int
     q: Vec
     turntable_rad: float
+    setup: str
     image: str
     #: Whether this run did the step, or found it done by an earlier run of the bridge.
     resumed: bool

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from services.robot_bridge.render import Frame
 
-__all__ = ["Camera", "LightController", "RobotDriver", "Shot", "Turntable"]
+__all__ = ["Camera", "LightController", "PartFixture", "RobotDriver", "Shot", "Turntable"]
 
 
 class RobotDriver(Protocol):
@@ -54,6 +54,18 @@ class Turntable(Protocol):
 
     def angle(self) -> float:
         """The angle now (rad)."""
+        ...
+
+
+class PartFixture(Protocol):
+    """How the part sits on the fixture; changing it is an operator's (or a regripper's) job."""
+
+    def place(self, setup: int) -> bool:
+        """Have the part put in placement ``setup``; True once it is there."""
+        ...
+
+    def setup(self) -> int:
+        """The placement now."""
         ...
 
 

@@ -25,7 +25,14 @@ from pydantic import BaseModel
 
 from common.errors import ExecutionCancelledError, ExecutionInterruptedError
 from common.execution import CaptureRecord, RobotAck, RobotCommand, StepReport
-from services.robot_bridge.drivers import Camera, LightController, RobotDriver, Shot, Turntable
+from services.robot_bridge.drivers import (
+    Camera,
+    LightController,
+    PartFixture,
+    RobotDriver,
+    Shot,
+    Turntable,
+)
 from services.robot_bridge.image_message import encode_png
 from services.robot_bridge.journal import Journal
 from services.robot_bridge.lights import LedPattern
@@ -47,6 +54,9 @@ class ProgramStep:
     q : (6,) float, rad
         Arm joints.
     turntable_rad : float
+    setup : int
+        Index of the part's placement (``Cell.setups``): 0 upright, 1 turned over.
+    setup_name : str
     camera_in_part : (4, 4) float
         Part → camera optical frame at this stop (metres).
     levels : (n,) uint8
@@ -57,15 +67,18 @@ class ProgramStep:
     viewpoint_id: int
     q: FloatArray
     turntable_rad: float
+    setup: int
+    setup_name: str
     camera_in_part: FloatArray
     levels: NDArray[np.uint8]
 
 
 @dataclass(frozen=True, eq=False)
 class Program:
-    """The steps of a plan's execution, in order."""
+    """The steps of a plan's execution, in order, and where the arm parks for a setup change."""
 
     steps: tuple[ProgramStep, ...]
+    home_q: FloatArray
 
 
 @dataclass(frozen=True)
@@ -76,6 +89,7 @@ class Hardware:
     turntable: Turntable
     camera: Camera
     lights: LightController
+    fixture: PartFixture
 
 
 #: Maps a shot and its step to the indices of the verification points it shows in focus.
@@ -171,7 +185,7 @@ class Executor:
                     f"the bridge is shutting down; the {len(reports)} steps before are "
                     "journalled and will not be repeated",
                 )
-            capture, points = self._run_step(job_id, step, imaged)
+            capture, points = self._run_step(job_id, program, step, imaged)
             reports.append(_report(capture, resumed=False))
             covered[step.step] = points
             if on_step is not None:
@@ -179,9 +193,11 @@ class Executor:
         return reports, covered
 
     def _run_step(
-        self, job_id: str, step: ProgramStep, imaged: Imaged
+        self, job_id: str, program: Program, step: ProgramStep, imaged: Imaged
     ) -> tuple[CaptureRecord, NDArray[np.int64]]:
-        """Turntable, lights, move, capture; write the image; journal the step."""
+        """(Setup,) turntable, lights, move, capture; write the image; journal the step."""
+        if self.hw.fixture.setup() != step.setup:
+            self._change_setup(job_id, program, step)
         if abs(self.hw.turntable.angle() - step.turntable_rad) > 1e-9:
             self._command(
                 job_id,
@@ -250,6 +266,7 @@ class Executor:
             up=tuple(float(-x) for x in step.camera_in_part[:3, 1]),
             q=tuple(self.hw.robot.getActualQ()),
             turntable_rad=self.hw.turntable.angle(),
+            setup=step.setup_name,
             levels=levels,
             in_focus_share=in_focus,
             time_ns=time.time_ns(),
@@ -258,6 +275,36 @@ class Executor:
         self._emit(capture)
         self._emit_image(capture, png)
         return capture, points
+
+    def _change_setup(self, job_id: str, program: Program, step: ProgramStep) -> None:
+        """Park the arm at home, then have the part placed as the step needs."""
+        home = [float(x) for x in program.home_q]
+        self._command(
+            job_id,
+            step.step,
+            RobotCommand(
+                job_id=job_id,
+                step=step.step,
+                command="moveJ",
+                q=tuple(home),
+                speed=self._speed,
+                acceleration=self._acceleration,
+                time_ns=time.time_ns(),
+            ),
+            lambda: self.hw.robot.moveJ(home, self._speed, self._acceleration),
+        )
+        self._command(
+            job_id,
+            step.step,
+            RobotCommand(
+                job_id=job_id,
+                step=step.step,
+                command="setup",
+                setup=step.setup_name,
+                time_ns=time.time_ns(),
+            ),
+            lambda: self.hw.fixture.place(step.setup),
+        )
 
     def _command(
         self, job_id: str, step: int, command: RobotCommand, act: Callable[[], bool]
@@ -292,6 +339,7 @@ def _report(capture: CaptureRecord, *, resumed: bool) -> StepReport:
         viewpoint_id=capture.viewpoint_id,
         q=capture.q,
         turntable_rad=capture.turntable_rad,
+        setup=capture.setup,
         image=capture.image,
         resumed=resumed,
     )

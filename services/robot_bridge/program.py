@@ -72,7 +72,8 @@ def build_program(
     )
     rows = np.flatnonzero(reach.reachable)
     rank = np.argsort(np.argsort(reach.order[rows], kind="stable"), kind="stable")
-    order = tsp_order(reach.q[rows], reach.angle_rad[rows], rank, HOME_Q)
+    setup = reach.setup_index[rows]
+    order = tsp_order(reach.q[rows], reach.angle_rad[rows], rank, HOME_Q, setup=setup)
     visit = order.visit if settings.order == "tsp" else order.paper.visit
     steps = []
     for k, r in enumerate(visit):
@@ -84,8 +85,15 @@ def build_program(
                 viewpoint_id=vp.id,
                 q=reach.q[i],
                 turntable_rad=float(reach.angle_rad[i]),
+                setup=int(reach.setup_index[i]),
+                setup_name=cell.setups[int(reach.setup_index[i])].name,
                 camera_in_part=camera_pose(vp.position, vp.direction, vp.up),
                 levels=lighting(vp),
             )
         )
-    return CellProgram(Program(tuple(steps)), unreachable, order.paper.total_s, order.tsp.total_s)
+    return CellProgram(
+        Program(tuple(steps), np.array(HOME_Q)),
+        unreachable,
+        order.paper.total_s,
+        order.tsp.total_s,
+    )

@@ -38,12 +38,19 @@ __all__ = ["execute_job", "make_hardware", "segment_lighting"]
 
 def make_hardware(q_start: object, *, speedup: float) -> Hardware:
     """The simulated cell: UR5e, turntable, camera rendering the part, 384-LED ring."""
-    from services.robot_bridge.sim import SimCamera, SimLights, SimRobot, SimTurntable
+    from services.robot_bridge.sim import (
+        SimCamera,
+        SimFixture,
+        SimLights,
+        SimRobot,
+        SimTurntable,
+    )
 
     robot = SimRobot(q_start, speedup=speedup)
     turntable = SimTurntable(speedup=speedup)
     lights = SimLights()
-    return Hardware(robot, turntable, SimCamera(robot, turntable, lights), lights)
+    fixture = SimFixture()
+    return Hardware(robot, turntable, SimCamera(robot, turntable, lights, fixture), lights, fixture)
 
 
 def execute_job(
@@ -78,6 +85,8 @@ def execute_job(
     mesh = load_source(source, repair=request.repair)
     caster = RayCaster.for_mesh(mesh)
     cell = Cell.with_turntable(settings.turntable_stops)
+    if settings.flip:
+        cell = cell.with_flip(float(mesh.bounds[1, 2]))  # turned over onto its top
     camera = request.camera
     sim_camera = executor.hw.camera
     sim_camera.load(mesh, caster, camera, cell, settings.image_px)  # type: ignore[attr-defined]

@@ -29,7 +29,14 @@ if TYPE_CHECKING:
     from common.raycast import RayCaster
     from services.robot_bridge.cell import Cell
 
-__all__ = ["SimCamera", "SimLights", "SimRobot", "SimTurntable", "trapezoid_progress"]
+__all__ = [
+    "SimCamera",
+    "SimFixture",
+    "SimLights",
+    "SimRobot",
+    "SimTurntable",
+    "trapezoid_progress",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -216,6 +223,20 @@ class SimTurntable:
         self._clock.stop()
 
 
+class SimFixture:
+    """A simulated operator: puts the part in the placement asked for, at once."""
+
+    def __init__(self) -> None:
+        self._setup = 0
+
+    def place(self, setup: int) -> bool:
+        self._setup = int(setup)
+        return True
+
+    def setup(self) -> int:
+        return self._setup
+
+
 class SimLights:
     """A simulated LED ring: holds the levels the renderer lights the part with."""
 
@@ -249,13 +270,17 @@ class _Scene:
 class SimCamera:
     """A simulated camera on the arm's flange: renders the part from where arm and table put it.
 
-    The pose comes from the arm's joints and the turntable's angle through the cell's
-    transforms (part → camera = (fixture · Rz(angle))⁻¹ · flange · hand-eye), so a wrong joint
-    vector images the wrong patch, as it would on the real cell. `load` gives it the job's part.
+    The pose comes from the arm's joints, the turntable's angle and the part's placement through
+    the cell's transforms (part → camera = (fixture · Rz(angle) · seat)⁻¹ · flange · hand-eye),
+    so a wrong joint vector images the wrong patch, as it would on the real cell. `load` gives
+    it the job's part.
     """
 
-    def __init__(self, robot: SimRobot, turntable: SimTurntable, lights: SimLights) -> None:
+    def __init__(
+        self, robot: SimRobot, turntable: SimTurntable, lights: SimLights, fixture: SimFixture
+    ) -> None:
         self.robot, self.turntable, self.lights = robot, turntable, lights
+        self.fixture = fixture
         self._scene: _Scene | None = None
 
     def load(
@@ -271,12 +296,10 @@ class SimCamera:
 
     def pose_in_part(self) -> FloatArray:
         """Part → camera optical frame now."""
-        from services.robot_bridge.cell import rot_z
-
         if self._scene is None:
             raise RuntimeError("SimCamera.load must be given the part before a capture")
         cell = self._scene.cell
-        base_part = cell.fixture @ rot_z(self.turntable.angle())
+        base_part = cell.base_to_part(self.turntable.angle(), self.fixture.setup())
         return np.linalg.inv(base_part) @ self.robot.flange() @ cell.hand_eye
 
     def capture(self) -> Shot:

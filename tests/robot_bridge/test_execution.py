@@ -65,11 +65,14 @@ def _program(part, views: list[Viewpoint], cell: Cell) -> Program:
                 viewpoint_id=v.id,
                 q=reach.q[i],
                 turntable_rad=float(reach.angle_rad[i]),
+                setup=0,
+                setup_name="upright",
                 camera_in_part=camera_pose(v.position, v.direction, v.up),
                 levels=segment_lighting(mesh, caster, CAMERA, ring, v),
             )
             for i, v in enumerate(views)
-        )
+        ),
+        np.array(HOME_Q),
     )
 
 
