@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "EXECUTION_SCHEMA",
+    "BlockedMove",
     "CaptureRecord",
     "ExecuteSettings",
     "ExecutionReport",
@@ -43,8 +44,11 @@ class ExecuteSettings(_Model):
     turntable_stops: Annotated[int, Field(ge=1, le=72)] = 8
     #: Image what the upright part hides (its bottom) in a second setup, turned over.
     flip: bool = True
-    #: Check arm and camera against part, fixture and table before every motion.
+    #: Check arm and camera against part, fixture and table at every stop and along every move.
     collision_check: bool = True
+    #: A move between stops that collides is reported, or its stop left out (``refuse``).
+    #: The moves are straight lines in joint space; no motion planner routes around obstacles.
+    path_check: Literal["report", "refuse"] = "report"
     #: Side of the simulated image (px); the real ROI is larger, the field of view the same.
     image_px: Annotated[int, Field(ge=32, le=2048)] = 256
 
@@ -132,6 +136,15 @@ class UnreachableView(_Model):
     surface_share: float
 
 
+class BlockedMove(_Model):
+    """A straight joint move between two stops that the collision check finds colliding."""
+
+    step: int
+    viewpoint_id: int
+    #: The first colliding pair along the move, e.g. ``"camera–part"``.
+    pair: str
+
+
 class ExecutionReport(_Model):
     """A plan as executed: steps, what could not be done, time, and the coverage the images show."""
 
@@ -142,6 +155,8 @@ class ExecutionReport(_Model):
     settings: ExecuteSettings
     steps: tuple[StepReport, ...]
     unreachable: tuple[UnreachableView, ...]
+    #: Moves driven although the check found them colliding (``path_check="report"``).
+    blocked_moves: tuple[BlockedMove, ...] = ()
     #: Estimated cycle times of the two orders (s), and which was driven.
     cycle_time_paper_s: float
     cycle_time_tsp_s: float

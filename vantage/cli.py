@@ -385,6 +385,12 @@ def _add_execute_options(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--image-px", type=int, default=256, help="simulated image side (px)")
     group.add_argument(
+        "--path-check",
+        choices=["report", "refuse"],
+        default="report",
+        help="a move between stops that collides: report it, or leave its stop out",
+    )
+    group.add_argument(
         "--execution",
         type=Path,
         help="where the execution report goes (default: execution.json beside --out)",

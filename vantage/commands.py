@@ -168,9 +168,6 @@ def _settings(args: argparse.Namespace) -> object:
         regions=args.regions,
         presegment=args.presegment.replace("-", "_"),
         planar_restarts=args.planar_restarts,
-        method=args.method,
-        footprint=args.footprint,
-        ilp_seconds=args.ilp_seconds,
     )
 
 
@@ -180,7 +177,10 @@ def _execute_settings(args: argparse.Namespace) -> ExecuteSettings | None:
     if not args.execute:
         return None
     return ExecuteSettings(
-        order=args.order, turntable_stops=args.turntable_stops, image_px=args.image_px
+        order=args.order,
+        turntable_stops=args.turntable_stops,
+        image_px=args.image_px,
+        path_check=args.path_check,
     )
 
 
@@ -247,6 +247,13 @@ def _write_execution(execution_json: str | None, args: argparse.Namespace) -> No
         )
     for u in report.unreachable[:5]:
         print(f"  viewpoint {u.viewpoint_id} ({100 * u.surface_share:.2f} %): {u.reason}")
+    if report.blocked_moves:
+        print(
+            f"warning: {len(report.blocked_moves)} straight joint moves between stops collide "
+            "in the check and were driven anyway (--path-check refuse leaves their stops out; "
+            "a real cell needs a motion planner for them), e.g. "
+            + ", ".join(f"step {m.step}: {m.pair}" for m in report.blocked_moves[:3])
+        )
     print(f"execution report: {path}")
 
 
@@ -326,9 +333,11 @@ def _event_progress(label: str, *, enabled: bool) -> Iterator[object]:
         def on_event(event: Event) -> None:
             if event.stage is None or event.total is None:
                 return
-            if event.stage not in tasks:
-                tasks[event.stage] = bar.add_task(event.stage, total=event.total)
-            bar.update(tasks[event.stage], completed=event.done or 0, total=event.total)
+            # the bridge counts captured viewpoints within its one execute task
+            label = "capture" if event.kind == "progress" else event.stage
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=event.total)
+            bar.update(tasks[label], completed=event.done or 0, total=event.total)
 
         yield on_event
 

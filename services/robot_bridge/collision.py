@@ -29,7 +29,7 @@ Obstacles, all in the frames of :mod:`.cell`:
 * *table*: the plane z = ``table_z_m`` of the base frame; the base link stands on it and is not
   checked against it. Exact.
 * *self*: non-adjacent links (forearm, wrists and camera against base and shoulder; wrists and
-  camera against the upper arm; wrist 3 and camera against the forearm), by exact
+  camera against the upper arm; the camera against the forearm), by exact
   segment–segment distance.
 
 A configuration *collides* when some clearance (surface gap, metres) is below ``margin_m``.
@@ -106,7 +106,9 @@ LINK_RADII_M: dict[str, float] = {
 SELF_PAIRS: tuple[tuple[str, str], ...] = (
     *((near, far) for near in ("base", "shoulder") for far in LINKS[3:]),
     *(("upper arm", far) for far in ("wrist 1", "wrist 2", "wrist 3", "camera")),
-    ("forearm", "wrist 3"),
+    # Not wrist 3: its capsule's cap reaches within 2–4 cm of the forearm's end cap in most
+    # working poses (the wrist 1 and 2 housings lie between them on the arm), which would
+    # block nearly every move; the camera, which sticks out beyond it, is checked.
     ("forearm", "camera"),
 )
 
@@ -536,6 +538,11 @@ class CollisionScene:
             pair=names[which].reshape(batch),
             clearance_m=best.reshape(batch),
         )
+
+    @property
+    def axis_reach_m(self) -> FloatArray:
+        """(6,) metres a body point travels at most per radian of each joint (path sampling)."""
+        return self._axis_reach
 
     def check_path(
         self,

@@ -224,21 +224,7 @@ class Executor:
             ),
             lambda: self.hw.lights.set_levels(step.levels) or True,
         )
-        q = [float(x) for x in step.q]
-        self._command(
-            job_id,
-            step.step,
-            RobotCommand(
-                job_id=job_id,
-                step=step.step,
-                command="moveJ",
-                q=tuple(q),
-                speed=self._speed,
-                acceleration=self._acceleration,
-                time_ns=time.time_ns(),
-            ),
-            lambda: self.hw.robot.moveJ(q, self._speed, self._acceleration),
-        )
+        self._move(job_id, step.step, step.q)
         self._emit(
             RobotCommand(job_id=job_id, step=step.step, command="capture", time_ns=time.time_ns())
         )
@@ -278,21 +264,7 @@ class Executor:
 
     def _change_setup(self, job_id: str, program: Program, step: ProgramStep) -> None:
         """Park the arm at home, then have the part placed as the step needs."""
-        home = [float(x) for x in program.home_q]
-        self._command(
-            job_id,
-            step.step,
-            RobotCommand(
-                job_id=job_id,
-                step=step.step,
-                command="moveJ",
-                q=tuple(home),
-                speed=self._speed,
-                acceleration=self._acceleration,
-                time_ns=time.time_ns(),
-            ),
-            lambda: self.hw.robot.moveJ(home, self._speed, self._acceleration),
-        )
+        self._move(job_id, step.step, program.home_q)
         self._command(
             job_id,
             step.step,
@@ -304,6 +276,24 @@ class Executor:
                 time_ns=time.time_ns(),
             ),
             lambda: self.hw.fixture.place(step.setup),
+        )
+
+    def _move(self, job_id: str, step: int, target: FloatArray) -> None:
+        """One joint move, announced and acknowledged."""
+        q = [float(x) for x in target]
+        self._command(
+            job_id,
+            step,
+            RobotCommand(
+                job_id=job_id,
+                step=step,
+                command="moveJ",
+                q=tuple(q),
+                speed=self._speed,
+                acceleration=self._acceleration,
+                time_ns=time.time_ns(),
+            ),
+            lambda: self.hw.robot.moveJ(q, self._speed, self._acceleration),
         )
 
     def _command(

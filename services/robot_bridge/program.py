@@ -16,15 +16,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from common.execution import ExecuteSettings, UnreachableView
+from common.execution import BlockedMove, ExecuteSettings, UnreachableView
 from common.models import Plan, Viewpoint
-from services.robot_bridge.cell import HOME_Q, Cell, camera_pose, reachability
+from services.robot_bridge.cell import HOME_Q, Cell, Reach, camera_pose, reachability
 from services.robot_bridge.collision import CollisionScene
 from services.robot_bridge.execution import Program, ProgramStep
 from services.robot_bridge.ordering import tsp_order
+from services.robot_bridge.routing import moves_clear
 
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
+
+FloatArray = NDArray[np.float64]
 
 __all__ = ["CellProgram", "build_program"]
 
@@ -40,6 +43,8 @@ class CellProgram:
     unreachable: tuple[UnreachableView, ...]
     cycle_time_paper_s: float
     cycle_time_tsp_s: float
+    #: Moves between stops that collide (``path_check="report"``), in program order.
+    blocked_moves: tuple[BlockedMove, ...] = ()
 
 
 def build_program(
@@ -58,7 +63,9 @@ def build_program(
         settings: visiting order (``cell`` already has the turntable stops).
         lighting: LED levels of each viewpoint.
         part: the part's mesh, to check arm and camera against it, the fixture and the table
-            at every viewpoint; None checks nothing.
+            at every viewpoint and along every move between stops (straight joint moves,
+            densely sampled); ``settings.path_check`` says whether a colliding move is
+            reported or its stop left out. None checks nothing.
     """
     scene = CollisionScene.for_cell(cell, part) if part is not None else None
     reach = reachability(cell, plan, q_start=HOME_Q, collisions=scene)
@@ -74,26 +81,71 @@ def build_program(
     rank = np.argsort(np.argsort(reach.order[rows], kind="stable"), kind="stable")
     setup = reach.setup_index[rows]
     order = tsp_order(reach.q[rows], reach.angle_rad[rows], rank, HOME_Q, setup=setup)
-    visit = order.visit if settings.order == "tsp" else order.paper.visit
+    visit = [int(rows[r]) for r in (order.visit if settings.order == "tsp" else order.paper.visit)]
+    blocked = _blocked_moves(scene, reach, visit)
+    refused: list[UnreachableView] = []
+    while settings.path_check == "refuse" and blocked:  # leave them out, check the rest again
+        refused += [
+            UnreachableView(
+                viewpoint_id=int(reach.viewpoint_ids[i]),
+                reason=f"collision on the move there: {pair}",
+                surface_share=float(reach.surface_share[i]),
+            )
+            for i, pair in blocked.items()
+        ]
+        visit = [i for i in visit if i not in blocked]
+        blocked = _blocked_moves(scene, reach, visit)
     steps = []
-    for k, r in enumerate(visit):
-        i = int(rows[r])
+    for k, i in enumerate(visit):
         vp = plan.viewpoints[i]
+        setup_i = int(reach.setup_index[i])
         steps.append(
             ProgramStep(
                 step=k,
                 viewpoint_id=vp.id,
                 q=reach.q[i],
                 turntable_rad=float(reach.angle_rad[i]),
-                setup=int(reach.setup_index[i]),
-                setup_name=cell.setups[int(reach.setup_index[i])].name,
+                setup=setup_i,
+                setup_name=cell.setups[setup_i].name,
                 camera_in_part=camera_pose(vp.position, vp.direction, vp.up),
                 levels=lighting(vp),
             )
         )
+    moves = tuple(
+        BlockedMove(step=k, viewpoint_id=int(reach.viewpoint_ids[i]), pair=blocked[i])
+        for k, i in enumerate(visit)
+        if i in blocked
+    )
     return CellProgram(
         Program(tuple(steps), np.array(HOME_Q)),
-        unreachable,
+        unreachable + tuple(refused),
         order.paper.total_s,
         order.tsp.total_s,
+        moves,
     )
+
+
+def _blocked_moves(scene: CollisionScene | None, reach: Reach, visit: list[int]) -> dict[int, str]:
+    """The stops whose straight joint move from the previous stop (from home after a setup
+    change) collides, with the first colliding pair; all moves in one batch per group."""
+    if scene is None or not visit:
+        return {}
+    home = np.array(HOME_Q)
+    setup = reach.setup_index[visit]
+    angle = reach.angle_rad[visit]
+    starts = np.array(
+        [
+            reach.q[visit[k - 1]] if k and setup[k - 1] == setup[k] else home
+            for k in range(len(visit))
+        ]
+    )
+    clear = np.ones(len(visit), dtype=bool)
+    for a, s in sorted({(float(a), int(s)) for a, s in zip(angle, setup, strict=True)}):
+        mine = np.flatnonzero((angle == a) & (setup == s))
+        clear[mine] = moves_clear(scene, starts[mine], reach.q[visit][mine], a, setup_index=s)
+    return {
+        visit[k]: scene.check_path(
+            starts[k], reach.q[visit[k]], float(angle[k]), setup_index=int(setup[k])
+        ).pair
+        for k in np.flatnonzero(~clear)
+    }

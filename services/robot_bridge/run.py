@@ -126,6 +126,7 @@ def execute_job(
         settings=settings,
         steps=tuple(steps),
         unreachable=cell_program.unreachable,
+        blocked_moves=cell_program.blocked_moves,
         cycle_time_paper_s=cell_program.cycle_time_paper_s,
         cycle_time_tsp_s=cell_program.cycle_time_tsp_s,
         executed_coverage=executed,
