@@ -17,10 +17,12 @@ setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
 	@$(UV) sync --locked --quiet
 
 # The main job on the embedded default: a local cluster (router, dispatcher, 2 segmenters,
-# a viewpoint worker) on loopback plans the paper's hollow test cylinder, then shuts down.
+# a viewpoint worker, a robot bridge with a simulated UR5e cell) on loopback plans the paper's
+# hollow test cylinder, drives the cell through the plan, then shuts down.
 demo: setup
 	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png \
-		--audit-dir $(OUT)/audit --scene $(OUT)/scene.mcap
+		--audit-dir $(OUT)/audit --scene $(OUT)/scene.mcap \
+		--execute --order tsp --images $(OUT)/images --execution $(OUT)/execution.json
 
 test: setup
 	$(UV) run pytest -q

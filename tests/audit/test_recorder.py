@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common import wire
@@ -182,3 +183,72 @@ def test_files_rotate_by_size_and_each_is_complete(tmp_path: Path) -> None:
     assert [int(read_audit(p)[0]["file_index"]) for p in recorder.paths] == list(
         range(len(recorder.paths))
     )
+
+
+def test_robot_traffic_is_recorded_under_its_models_and_the_foxglove_schemas(
+    tmp_path: Path,
+) -> None:
+    import base64
+
+    import jsonschema
+
+    from common.execution import CaptureRecord, RobotAck, RobotCommand
+    from services.robot_bridge.image_message import compressed_image_message, encode_png
+    from vantage.scene import foxglove_schema
+
+    command = RobotCommand(job_id="j1", step=3, command="moveJ", q=(0.0,) * 6, time_ns=5)
+    ack = RobotAck(job_id="j1", step=3, command="moveJ", ok=True, duration_s=1.5, q=(0.0,) * 6,
+                   time_ns=6)  # fmt: skip
+    capture = CaptureRecord(
+        job_id="j1",
+        step=3,
+        viewpoint_id=7,
+        image="step-003-vp-007.png",
+        image_sha256="00",
+        width=8,
+        height=8,
+        position=(0.1, 0.0, 0.3),
+        direction=(0.0, 0.0, -1.0),
+        up=(1.0, 0.0, 0.0),
+        q=(0.0,) * 6,
+        turntable_rad=0.0,
+        setup="upright",
+        levels="255*384",
+        in_focus_share=0.9,
+        time_ns=7,
+    )
+    png = encode_png(np.zeros((8, 8), dtype=np.uint8))
+    image = compressed_image_message(png, frame_id="camera", time_ns=7)
+    tf = {
+        "timestamp": {"sec": 0, "nsec": 7},
+        "parent_frame_id": "part",
+        "child_frame_id": "camera",
+        "translation": {"x": 0.1, "y": 0.0, "z": 0.3},
+        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+    }
+    recorder = AuditRecorder(tmp_path, "robot")
+    for channel, payload in (
+        ("command", command.model_dump_json().encode()),
+        ("ack", ack.model_dump_json().encode()),
+        ("capture", capture.model_dump_json().encode()),
+        ("image", json.dumps(image).encode()),
+        ("tf", json.dumps(tf).encode()),
+    ):
+        recorder.record(f"vantage/ns/robot/cell-0/{channel}", payload, "sent")
+    recorder.close()
+    _, records = read_audit(recorder.path, allow_unfinished=False)
+    assert [r.topic for r in records] == [
+        f"vantage.robot.{c}" for c in ("command", "ack", "capture", "image", "tf")
+    ]
+    assert CaptureRecord.model_validate(records[2].payload) == capture
+    assert base64.b64decode(records[3].payload["data"]) == png
+    from mcap.reader import make_reader
+
+    with open(recorder.path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
+    assert schemas["RobotCommand"] == RobotCommand.model_json_schema()
+    for name, payload in (("CompressedImage", image), ("FrameTransform", tf)):
+        schema = json.loads(foxglove_schema(f"foxglove.{name}"))
+        assert schemas[f"foxglove.{name}"] == schema
+        jsonschema.validate(payload, schema)

@@ -93,6 +93,7 @@ def start_cluster(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
     started: list[tuple[LocalCluster, Bus]] = []
 
     def start(**spec: object) -> Harness:
+        spec.setdefault("bridges", 0)  # a robot bridge only where a test executes plans
         port = free_port()
         cluster = LocalCluster(
             GroupSpec(
