@@ -9,7 +9,9 @@ Notes
 -----
 Greedy set cover is within a factor ln(n) + 1 of the optimum (Chvátal 1979); the lazy variant
 (Minoux 1978) re-scores a candidate only when it reaches the top of the heap, exact because
-gains never grow.
+gains never grow. `weighted_search` is the row-weighting local search of Gao, Weise and Li
+(2015, "An efficient local search heuristic with row weighting for the unicost set covering
+problem"), run for a fixed number of steps so the result does not depend on machine speed.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ __all__ = [
     "prune_redundant",
     "relocate_views",
     "solve_cover",
+    "weighted_search",
 ]
 
 
@@ -47,10 +50,14 @@ class CoverResult:
 
 
 def greedy_cover(
-    matrix: csc_matrix, *, covered: np.ndarray | None = None, prefer: np.ndarray | None = None
+    matrix: csc_matrix,
+    *,
+    covered: np.ndarray | None = None,
+    prefer: np.ndarray | None = None,
+    leave: int = 0,
 ) -> np.ndarray:
-    """Lazy greedy set cover of every coverable, not yet ``covered`` point; candidate indices in
-    the order chosen.
+    """Lazy greedy set cover of every coverable, not yet ``covered`` point (or of all but
+    ``leave`` of them); candidate indices in the order chosen.
 
     Parameters
     ----------
@@ -59,6 +66,8 @@ def greedy_cover(
         Points already covered (by an earlier selection); they earn no gain.
     prefer : (c,) float, optional
         Tie-break among equal gains, smaller first (e.g. the tilt); then the lower index.
+    leave : int
+        Stop once at most this many coverable points are left uncovered.
     """
     indptr, indices = matrix.indptr, matrix.indices
     done = np.zeros(matrix.shape[0], bool) if covered is None else covered.copy()
@@ -67,8 +76,10 @@ def greedy_cover(
     gains = np.diff(indptr) - matrix.T.dot(done.astype(np.int64))
     heap = [(-int(g), float(tie[c]), int(c)) for c, g in enumerate(gains) if g > 0]
     heapq.heapify(heap)
+    coverable = np.diff(matrix.tocsr().indptr) > 0
+    left = int(np.count_nonzero(coverable & ~done))
     chosen = []
-    while heap:
+    while heap and left > leave:
         _, t, c = heapq.heappop(heap)
         rows = indices[indptr[c] : indptr[c + 1]]
         gain = int(np.count_nonzero(~done[rows]))  # gains only shrink: re-score lazily
@@ -79,6 +90,7 @@ def greedy_cover(
             continue
         chosen.append(c)
         done[rows] = True
+        left -= gain
     return np.array(chosen, dtype=np.int64)
 
 
@@ -243,6 +255,110 @@ def improve_cover(
     return np.sort(best)
 
 
+def _expand(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(id, member) of every stored entry of the compressed rows or columns ``ids``."""
+    starts, ends = indptr[ids], indptr[ids + 1]
+    counts = ends - starts
+    # position of each entry inside its run, added to the run's start
+    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return np.repeat(ids, counts), indices[np.repeat(starts, counts) + offsets]
+
+
+def weighted_search(
+    matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int
+) -> np.ndarray:
+    """Row-weighting local search (RWLS): the smallest cover met in ``steps`` swaps from
+    ``selected`` (which must cover every coverable point of ``matrix``).
+
+    Whenever the current selection covers everything it is recorded and its least useful view
+    dropped. Each step then drops the selected view losing the least weight and adds, among the
+    candidates covering a random uncovered point, the one gaining the most; the weight of every
+    point left uncovered grows by one, so points that are hard to cover steer later steps.
+    Ties go to the view changed longest ago; a view just added is not dropped next, nor one
+    just dropped re-added. The same matrix, start and seed give the same cover.
+
+    Parameters
+    ----------
+    matrix : (n, c) sparse bool, CSC, sorted indices
+    selected : (k,) int
+        A cover to start from.
+    steps : int
+        Swaps to try.
+    seed : int
+        Seeds the choice of uncovered point.
+    """
+    rows = matrix.tocsr()
+    cp, ci, rp, ri = matrix.indptr, matrix.indices, rows.indptr, rows.indices
+    n, c = matrix.shape
+    coverable = np.diff(rp) > 0
+    weight = np.ones(n)
+    count = np.zeros(n, np.int64)  # selected views covering each point
+    owner = np.zeros(n, np.int64)  # sum of their indices: the one view where count == 1
+    chosen = np.zeros(c, bool)
+    # score: weight a candidate would newly cover, or (selected) minus what only it covers
+    score = np.diff(cp).astype(np.float64)
+    stamp = np.zeros(c, np.int64)
+    rng = np.random.default_rng(seed)
+
+    def add(j: int) -> None:
+        mine = ci[cp[j] : cp[j + 1]]
+        before = count[mine]
+        fresh, shared = mine[before == 0], mine[before == 1]
+        count[mine] += 1
+        chosen[j] = True
+        if len(fresh):  # newly covered: no other candidate gains them any more
+            point, col = _expand(rp, ri, fresh)
+            keep = ~chosen[col]
+            np.subtract.at(score, col[keep], weight[point[keep]])
+        np.add.at(score, owner[shared], weight[shared])  # their sole view no longer is
+        owner[mine] += j
+        score[j] = -weight[mine[count[mine] == 1]].sum()
+
+    def drop(j: int) -> None:
+        mine = ci[cp[j] : cp[j + 1]]
+        chosen[j] = False
+        count[mine] -= 1
+        owner[mine] -= j
+        score[j] = 0.0
+        lost, alone = mine[count[mine] == 0], mine[count[mine] == 1]
+        if len(lost):  # uncovered again: every candidate covering them gains them
+            point, col = _expand(rp, ri, lost)
+            np.add.at(score, col, weight[point])
+        np.subtract.at(score, owner[alone], weight[alone])  # now their sole view
+
+    def pick(cols: np.ndarray) -> int:
+        """Highest score, then oldest stamp, then lowest index."""
+        return int(cols[np.lexsort((cols, stamp[cols], -score[cols]))[0]])
+
+    for j in selected:
+        add(int(j))
+    best = np.flatnonzero(chosen)
+    added = -1
+    for step in range(steps):
+        uncovered = np.flatnonzero((count == 0) & coverable)
+        while len(uncovered) == 0:
+            best = np.flatnonzero(chosen)
+            j = pick(best)
+            drop(j)
+            stamp[j] = step
+            uncovered = np.flatnonzero((count == 0) & coverable)
+        current = np.flatnonzero(chosen)
+        j = pick(current[current != added] if len(current) > 1 else current)
+        drop(j)
+        stamp[j] = step
+        uncovered = np.flatnonzero((count == 0) & coverable)
+        e = uncovered[rng.integers(len(uncovered))]
+        cols = ri[rp[e] : rp[e + 1]]
+        added = pick(cols[cols != j] if len(cols) > 1 else cols)
+        add(added)
+        stamp[added] = step
+        uncovered = np.flatnonzero((count == 0) & coverable)
+        if len(uncovered):  # harder points weigh more
+            weight[uncovered] += 1
+            np.add.at(score, _expand(rp, ri, uncovered)[1], 1.0)
+    return best
+
+
 def solve_cover(
     matrix: csc_matrix,
     focal: np.ndarray,
@@ -250,10 +366,13 @@ def solve_cover(
     merge_radius_m: float,
     prefer: np.ndarray | None = None,
     relocations: int = 3,
+    search_steps: int = 0,
+    seed: int = 0,
     ilp_seconds: float = 0.0,
 ) -> CoverResult:
-    """Greedy, then `improve_cover`, then (optionally) the ILP polish: a small selection
-    covering every coverable point of ``matrix``."""
+    """Greedy, then `improve_cover`, then ``search_steps`` of `weighted_search` (seeded by
+    ``seed``), then (optionally) the ILP polish: a small selection covering every coverable
+    point of ``matrix``."""
     coverable = np.diff(matrix.tocsr().indptr) > 0
     greedy = greedy_cover(matrix, prefer=prefer)
     counts = {"greedy": len(greedy)}
@@ -261,6 +380,11 @@ def solve_cover(
         matrix, greedy, focal, merge_radius_m=merge_radius_m, relocations=relocations
     )
     counts["improved"] = len(best)
+    if search_steps > 0:
+        matrix = matrix.tocsc()
+        matrix.sort_indices()
+        best = np.sort(weighted_search(matrix, best, steps=search_steps, seed=seed))
+        counts["searched"] = len(best)
     if ilp_seconds > 0:
         better = ilp_polish(matrix, best, time_limit_s=ilp_seconds)
         if better is not None:

@@ -40,7 +40,7 @@ from services.viewpoint.candidates import (
     normal_spread,
     poses_at,
 )
-from services.viewpoint.cover import greedy_cover, improve_cover, solve_cover
+from services.viewpoint.cover import greedy_cover, improve_cover, solve_cover, weighted_search
 
 if TYPE_CHECKING:
     from common.raycast import RayCaster
@@ -60,10 +60,15 @@ class CoverSettings:
     dof_margin_m: float = 0.1e-3
     #: Planning margin on the incidence limit (rad).
     incidence_margin_rad: float = 0.01
+    #: Swaps of the row-weighting local search after greedy and merges (`weighted_search`).
+    search_steps: int = 3000
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
     #: Rounds of the repair against the check sample.
     repair_rounds: int = 2
+    #: Fraction of the check sample the repair may leave uncovered (isolated stragglers at
+    #: view boundaries), well under the 0.1 % the verified coverage may miss.
+    repair_tolerance: float = 2e-4
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,8 @@ def plan_by_cover(
         focal,
         merge_radius_m=2 * reach,
         prefer=tilt,
+        search_steps=settings.search_steps,
+        seed=seed,
         ilp_seconds=settings.ilp_seconds,
     )
     selected = result.selected
@@ -169,17 +176,27 @@ def plan_by_cover(
         fix = coverage_matrix(
             cand, points, check_points[missed], check_normals[missed], camera, caster, **nominal
         )
-        if fix.nnz == 0:  # nothing missed, or only what no candidate images
+        fixable = fix.getnnz(axis=1) > 0
+        # the check points that may stay missed, counting those no candidate images
+        leave = int(settings.repair_tolerance * len(check_points)) - int((~fixable).sum())
+        added = greedy_cover(fix, prefer=tilt, leave=max(leave, 0))
+        if len(added) == 0:  # nothing missed, or no more than the tolerance
             break
-        added = greedy_cover(fix, prefer=tilt)
         counts[f"repair{round_}"] = len(added)
         if round_ == settings.repair_rounds:
             selected = np.sort(np.concatenate([selected, added]))
             break
-        rows = vstack([rows, fix]).tocsc()
+        # the rows the repaired selection covers join the cover; the stragglers do not
+        held = fix[:, added].getnnz(axis=1) > 0
+        rows = vstack([rows, fix[np.flatnonzero(held)]]).tocsc()
         selected = improve_cover(
             rows, np.concatenate([selected, added]), focal, merge_radius_m=2 * reach
         )
+        if settings.search_steps:
+            rows.sort_indices()
+            selected = np.sort(
+                weighted_search(rows, selected, steps=settings.search_steps // 2, seed=seed)
+            )
         counts[f"improved{round_}"] = len(selected)
     counts["final"] = len(selected)
 
