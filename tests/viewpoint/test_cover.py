@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from common.camera import CameraModel
 from common.models import Plan, PlanSettings
-from services.viewpoint.cover import greedy_cover, prune_redundant
+from services.viewpoint.cover import greedy_cover, prune_redundant, weighted_search
 from vantage.parts import bundled_parts
 from vantage.pipeline import plan_part
 from vantage.shapes import GENERATED
@@ -33,6 +33,19 @@ def test_greedy_and_prune_on_a_hand_made_cover():
     chosen = greedy_cover(m)
     assert chosen.tolist() == [2, 1]
     assert sorted(prune_redundant(m, np.array([0, 1, 2, 3])).tolist()) in ([1, 2], [0, 1])
+
+
+def test_weighted_search_finds_the_cover_greedy_misses():
+    # points 0-5; A = {0,1,2,3} is largest, so greedy takes A, B and C; B ∪ C covers all
+    m = sp.csc_matrix(
+        np.array([[1, 1, 0], [1, 1, 0], [1, 0, 1], [1, 0, 1], [0, 1, 0], [0, 0, 1]], dtype=bool)
+    )
+    m.sort_indices()
+    assert sorted(greedy_cover(m).tolist()) == [0, 1, 2]
+    found = weighted_search(m, np.array([0, 1, 2]), steps=20, seed=0)
+    assert sorted(found.tolist()) == [1, 2]
+    again = weighted_search(m, np.array([0, 1, 2]), steps=20, seed=0)
+    assert found.tolist() == again.tolist()
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_VIEWPOINTS))
