@@ -6,10 +6,12 @@
 2. A sparse coverage matrix says which planning points each candidate images, with a margin:
    the footprint shrunk and the DOF band narrowed, so the space between planning points is
    imaged too.
-3. Set cover (`services.viewpoint.cover`): lazy greedy, pruning, two-for-one merges, optional ILP.
+3. Set cover (`services.viewpoint.cover`): lazy greedy, pruning, two-for-one merges, a
+   row-weighting local search of fixed length, optional ILP.
 4. Repair: an internal check sample (seeded apart from the verifier's) at the verification
-   density is tested against the selection at the nominal limits; points it misses are covered
-   from the same candidates, and the selection is pruned again.
+   density is tested against the selection at the nominal limits; points it misses (all but
+   ``repair_tolerance`` of the sample) are covered from the same candidates, and the selection
+   is pruned and searched again.
 
 Sharding by region (not done in process yet): split the planning points into regions (e.g.
 K-means on position and normal, as the paper's viewpoint regions), give each shard its region's
