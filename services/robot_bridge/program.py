@@ -22,7 +22,7 @@ from services.robot_bridge.cell import HOME_Q, Cell, Reach, camera_pose, reachab
 from services.robot_bridge.collision import CollisionScene
 from services.robot_bridge.execution import Program, ProgramStep
 from services.robot_bridge.ordering import tsp_order
-from services.robot_bridge.routing import moves_clear
+from services.robot_bridge.routing import check_moves
 
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
@@ -139,13 +139,9 @@ def _blocked_moves(scene: CollisionScene | None, reach: Reach, visit: list[int])
             for k in range(len(visit))
         ]
     )
-    clear = np.ones(len(visit), dtype=bool)
+    blocked: dict[int, str] = {}
     for a, s in sorted({(float(a), int(s)) for a, s in zip(angle, setup, strict=True)}):
         mine = np.flatnonzero((angle == a) & (setup == s))
-        clear[mine] = moves_clear(scene, starts[mine], reach.q[visit][mine], a, setup_index=s)
-    return {
-        visit[k]: scene.check_path(
-            starts[k], reach.q[visit[k]], float(angle[k]), setup_index=int(setup[k])
-        ).pair
-        for k in np.flatnonzero(~clear)
-    }
+        moves = check_moves(scene, starts[mine], reach.q[visit][mine], a, setup_index=s)
+        blocked.update({visit[mine[k]]: str(moves.pair[k]) for k in np.flatnonzero(~moves.clear)})
+    return blocked

@@ -157,3 +157,16 @@ def test_batch_of_ten_thousand_configurations_is_fast(scene):
     assert 0 < res.colliding.mean() < 1
     singles = [scene.check(q[i]).item() for i in range(0, 10_000, 1000)]
     assert [s.colliding for s in singles] == list(res.colliding[::1000])
+
+
+def test_batched_move_checks_agree_with_the_single_path_check(scene):
+    from services.robot_bridge.routing import check_moves
+
+    start, end = THROUGH.copy(), THROUGH.copy()
+    start[0], end[0] = math.pi - 0.8, math.pi + 0.8  # through the part
+    high_a, high_b = start.copy(), end.copy()
+    high_a[1:3] = high_b[1:3] = level(TOP + 0.25), -level(TOP + 0.25)  # over it
+    moves = check_moves(scene, [start, high_a, end], [end, high_b, start], 0.0)
+    assert moves.clear.tolist() == [False, True, False]
+    assert moves.pair[0] == scene.check_path(start, end).pair and moves.pair[1] == ""
+    assert moves.pair[2] == scene.check_path(end, start).pair

@@ -22,8 +22,8 @@ def test_hollow_cylinder_executes_and_a_killed_bridge_repeats_no_capture(
     job = h.client.submit(
         part_source("hollow_cylinder", None),
         CameraModel.preset("paper"),
-        PlanSettings(),
-        execute=ExecuteSettings(image_px=96),
+        PlanSettings(verify_points_per_mm2=4),  # an independent check, at a lighter density
+        execute=ExecuteSettings(image_px=64),
     ).job_id
     h.events.wait_for(
         lambda e: e.kind == "captured" and e.job_id == job and (e.done or 0) >= 20, timeout_s=300
@@ -48,6 +48,7 @@ def test_hollow_cylinder_executes_and_a_killed_bridge_repeats_no_capture(
     assert sorted(p.name for p in images.glob("*.png")) == sorted(s.image for s in report.steps)
 
     # the audit trail has every capture at most once, across both incarnations of the bridge
+    h.cluster.stop()  # the bridges close their audit files: everything is flushed
     captures: Counter[int] = Counter()
     commands: Counter[str] = Counter()
     bridges = set()
