@@ -4,7 +4,6 @@ plan record what the plan's own verification promised."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -51,7 +50,10 @@ def test_far_wall_behind_the_near_wall_is_not_captured() -> None:
 
 @pytest.fixture(scope="module")
 def planned() -> PlanRun:
-    return plan_part(hollow_cylinder(), CAMERA, PlanSettings(seed=0))
+    # a lighter sample and check than the defaults: the comparison, not the density, is tested
+    return plan_part(
+        hollow_cylinder(), CAMERA, PlanSettings(points_per_fov=40, verify_points_per_mm2=4)
+    )
 
 
 def test_captures_cover_what_the_plan_verified(planned: PlanRun) -> None:
@@ -83,13 +85,12 @@ def test_captures_cover_what_the_plan_verified(planned: PlanRun) -> None:
     assert image.ratio >= circle.ratio and image.recall >= circle.recall
 
 
-def test_render_time_per_view(planned: PlanRun) -> None:
+def test_full_renders_of_plan_views_show_their_segment_lit(planned: PlanRun) -> None:
     """Full renders (adaptive LEDs, shading, defocus) of a few of the plan's views at 256 px."""
     mesh = hollow_cylinder()
     caster = RayCaster.for_mesh(mesh)
     ring = led_ring()
     views = planned.plan.viewpoints[:: max(1, len(planned.plan.viewpoints) // 5)]
-    seconds = []
     for v in views:
         pose = viewpoint_pose(v)
         members = planned.view_of_point == v.id
@@ -98,12 +99,6 @@ def test_render_time_per_view(planned: PlanRun) -> None:
         )
         assert normals is not None
         pattern = adaptive_pattern(ring, points, normals)
-        start = time.perf_counter()
         shot = render(mesh, CAMERA, pose, ring, pattern, caster=caster)
-        seconds.append(time.perf_counter() - start)
         assert shot.frame.in_focus.any()
         assert shot.image[shot.frame.in_focus].min() > 0
-    print(
-        f"\nrender at 256 px: median {np.median(seconds) * 1e3:.0f} ms per view "
-        f"({len(views)} views)"
-    )
