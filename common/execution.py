@@ -123,6 +123,8 @@ class StepReport(_Model):
     turntable_rad: float
     setup: str
     image: str
+    #: When the image was taken (ns since the epoch).
+    time_ns: int
     #: Whether this run did the step, or found it done by an earlier run of the bridge.
     resumed: bool
 

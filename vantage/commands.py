@@ -10,7 +10,7 @@ import logging
 import shutil
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -200,8 +200,11 @@ def _run(args: argparse.Namespace) -> int:
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
         result = _submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
-        if result.execution_json is not None and args.images is not None:
-            _copy_images(robot_dir, result.job_id, args.images)
+        captures = []
+        if result.execution_json is not None:
+            if args.images is not None:
+                _copy_images(robot_dir, result.job_id, args.images)
+            captures = _scene_captures(result, robot_dir)
     write_plan(
         result.plan_json,
         args.out,
@@ -209,9 +212,29 @@ def _run(args: argparse.Namespace) -> int:
         scene=args.scene,
         part=args.part,
         units=args.units,
+        captures=captures,
     )
     _write_execution(result.execution_json, args)
     return 0
+
+
+def _scene_captures(result: ResultReply, robot_dir: Path) -> list[Any]:
+    """The executed job's captures for its Foxglove scene: pose, time and image of each step."""
+    from common.execution import ExecutionReport
+    from vantage.scene import SceneCapture
+
+    assert result.execution_json is not None
+    report = ExecutionReport.model_validate_json(result.execution_json)
+    views = {v.id: v for v in Plan.model_validate_json(result.plan_json).viewpoints}
+    captures = []
+    for step in report.steps:
+        found = sorted(robot_dir.glob(f"cell-*/images/{result.job_id}/{step.image}"))
+        if found:
+            v = views[step.viewpoint_id]
+            captures.append(
+                SceneCapture(step.time_ns, v.position, v.direction, v.up, found[0].read_bytes())
+            )
+    return captures
 
 
 def _copy_images(robot_dir: Path, job_id: str, target: Path) -> None:
@@ -351,9 +374,11 @@ def write_plan(
     part: str | None = None,
     units: str | None = None,
     job_id: str | None = None,
+    captures: Sequence[Any] = (),
 ) -> None:
     """Write a plan file and print its metrics; with ``plot`` its picture, with ``scene`` its
-    Foxglove scene (MCAP)."""
+    Foxglove scene (MCAP), with the ``captures`` (`vantage.scene.SceneCapture`) of its
+    execution if any."""
     plan = Plan.model_validate_json(plan_json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(plan_json)
@@ -366,7 +391,7 @@ def write_plan(
         if scene is not None:
             from vantage.scene import export_scene
 
-            export_scene(run, mesh, scene, job_id=job_id)
+            export_scene(run, mesh, scene, job_id=job_id, captures=captures)
     m = plan.metrics
     print(
         f"{plan.part.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "

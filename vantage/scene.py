@@ -16,6 +16,11 @@ Topics, all in frame ``part`` (metres), all stamped at one time (``time_ns``, 0 
   diagonal and its opening symbolic (the real lens would draw a needle 280 mm long); its aspect
   is the camera footprint's.
 
+When the plan was executed, the captures follow, each at its own time:
+
+- ``/camera/image``: `foxglove.CompressedImage` (PNG), frame ``camera``.
+- ``/tf``: `foxglove.FrameTransform`, ``part`` → ``camera``, the camera's pose at that capture.
+
 Messages are JSON (``message_encoding="json"``) under the official Foxglove JSON Schemas
 (``schema_encoding="jsonschema"``), whose text is kept below byte for byte. A metadata record
 ``vantage.scene`` names the part, the camera, the viewpoint count and the job.
@@ -27,6 +32,8 @@ import base64
 import json
 import math
 import os
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,6 +50,7 @@ __all__ = [
     "METADATA_NAME",
     "ROOT_FRAME",
     "TOPICS",
+    "SceneCapture",
     "export_scene",
     "foxglove_schema",
     "optical_matrix",
@@ -60,6 +68,7 @@ TOPICS = {
     "/segments": "foxglove.PointCloud",
     "/viewpoints": "foxglove.PosesInFrame",
     "/frusta": "foxglove.SceneUpdate",
+    "/camera/image": "foxglove.CompressedImage",
 }
 METADATA_NAME = "vantage.scene"
 
@@ -314,6 +323,35 @@ def _transform(stamp: dict[str, int]) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class SceneCapture:
+    """One captured image for the scene: when, from where (part frame, metres), and the PNG."""
+
+    time_ns: int
+    position: tuple[float, ...]
+    direction: tuple[float, ...]
+    up: tuple[float, ...]
+    png: bytes
+
+
+def _capture_messages(capture: SceneCapture) -> list[tuple[str, dict[str, Any]]]:
+    stamp = {"sec": capture.time_ns // 1_000_000_000, "nsec": capture.time_ns % 1_000_000_000}
+    image = {
+        "timestamp": stamp,
+        "frame_id": "camera",
+        "data": base64.b64encode(capture.png).decode(),
+        "format": "png",
+    }
+    pose = {
+        "timestamp": stamp,
+        "parent_frame_id": "part",
+        "child_frame_id": "camera",
+        "translation": _vec3(capture.position),
+        "rotation": _quat(optical_quaternion(capture.direction, capture.up)),
+    }
+    return [("/camera/image", image), ("/tf", pose)]
+
+
 def export_scene(
     run_or_plan: PlanRun | Plan,
     mesh: InspectionMesh,
@@ -321,12 +359,14 @@ def export_scene(
     *,
     job_id: str | None = None,
     time_ns: int = 0,
+    captures: Sequence[SceneCapture] = (),
 ) -> Path:
     """Write the Foxglove scene of a plan to ``path`` (an ``.mcap`` file) and return the path.
 
     ``mesh`` must be the part the plan was made for (same source and face count). A bare
     `Plan` gives every topic but ``/segments``. Every message is stamped ``time_ns``
-    (nanoseconds since the epoch); ``job_id``, when given, goes into the metadata record. The
+    (nanoseconds since the epoch; with ``captures``, the first capture's time), and each
+    capture at its own; ``job_id``, when given, goes into the metadata record. The
     file is written beside ``path`` and moved into place, so a failed export leaves none.
     """
     from mcap.writer import CompressionType, Writer
@@ -345,6 +385,9 @@ def export_scene(
         )
     if time_ns < 0:
         raise ValueError(f"time_ns must be 0 or more, got {time_ns}")
+    captures = sorted(captures, key=lambda c: c.time_ns)
+    if captures and not time_ns:
+        time_ns = captures[0].time_ns
     stamp = {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000}
     extent = mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)
     depth = 0.25 * float(np.linalg.norm(extent))
@@ -356,6 +399,9 @@ def export_scene(
     if run is not None:
         messages.append(("/segments", _point_cloud(run, stamp)))
     messages += [("/viewpoints", _poses(plan, stamp)), ("/frusta", _frusta(plan, depth, stamp))]
+    timed = [(time_ns, topic, message) for topic, message in messages]
+    for capture in captures:
+        timed += [(capture.time_ns, t, m) for t, m in _capture_messages(capture)]
     metadata = {
         "part": plan.part.name,
         "part_sha256": plan.part.sha256,
@@ -378,18 +424,21 @@ def export_scene(
             writer = Writer(stream, compression=CompressionType.ZSTD)
             writer.start(profile="", library=f"vantage {__version__}")
             schemas: dict[str, int] = {}
-            for sequence, (topic, message) in enumerate(messages):
+            channels: dict[str, int] = {}
+            for sequence, (log_ns, topic, message) in enumerate(timed):
                 name = TOPICS[topic]
                 if name not in schemas:
                     schemas[name] = writer.register_schema(
                         name=name, encoding="jsonschema", data=_SCHEMA_TEXT[name].encode()
                     )
-                channel = writer.register_channel(
-                    topic=topic, message_encoding="json", schema_id=schemas[name]
-                )
+                if topic not in channels:
+                    channels[topic] = writer.register_channel(
+                        topic=topic, message_encoding="json", schema_id=schemas[name]
+                    )
+                channel = channels[topic]
                 data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
                 writer.add_message(
-                    channel, log_time=time_ns, data=data, publish_time=time_ns, sequence=sequence
+                    channel, log_time=log_ns, data=data, publish_time=log_ns, sequence=sequence
                 )
             writer.add_metadata(METADATA_NAME, metadata)
             writer.finish()

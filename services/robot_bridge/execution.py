@@ -331,5 +331,6 @@ def _report(capture: CaptureRecord, *, resumed: bool) -> StepReport:
         turntable_rad=capture.turntable_rad,
         setup=capture.setup,
         image=capture.image,
+        time_ns=capture.time_ns,
         resumed=resumed,
     )

@@ -307,3 +307,28 @@ def test_a_mesh_other_than_the_plans_part_is_refused(scene: Scene, tmp_path: Pat
     with pytest.raises(ValueError, match="not the plan's part"):
         export_scene(scene.run, other, tmp_path / "wrong.mcap")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_executed_plans_scene_has_its_images_and_camera_poses_in_time(scene, tmp_path) -> None:
+    from services.robot_bridge.image_message import encode_png
+    from vantage.scene import SceneCapture, foxglove_schema
+
+    views = scene.run.plan.viewpoints[:3]
+    png = encode_png(np.full((4, 4), 128, dtype=np.uint8))
+    captures = [
+        SceneCapture(STAMP_NS + 10**9 * k, v.position, v.direction, v.up, png)
+        for k, v in enumerate(views)
+    ]
+    path = export_scene(scene.run, scene.mesh, tmp_path / "run.mcap", captures=captures[::-1])
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        topics = [c.topic for c in reader.get_summary().channels.values()]
+        messages = [(c.topic, m.log_time, json.loads(m.data)) for _, c, m in reader.iter_messages()]
+    assert len(topics) == len(set(topics))  # one channel per topic
+    images = [(t, d) for topic, t, d in messages if topic == "/camera/image"]
+    assert [t for t, _ in images] == [c.time_ns for c in captures]  # in time order
+    assert base64.b64decode(images[0][1]["data"]) == png
+    validator(json.loads(foxglove_schema("foxglove.CompressedImage"))).validate(images[0][1])
+    poses = [d for topic, _, d in messages if topic == "/tf" and d["child_frame_id"] == "camera"]
+    assert [p["translation"]["x"] for p in poses] == [v.position[0] for v in views]
+    assert min(t for _, t, _ in messages) == captures[0].time_ns  # the plan at the first capture
