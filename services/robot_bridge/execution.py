@@ -13,6 +13,7 @@ records them); it knows nothing of the bus.
 from __future__ import annotations
 
 import hashlib
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -23,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from common.errors import ExecutionCancelledError, ExecutionInterruptedError
+from common.errors import ExecutionCancelledError, ExecutionError, ExecutionInterruptedError
 from common.execution import CaptureRecord, RobotAck, RobotCommand, StepReport
 from services.robot_bridge.drivers import (
     Camera,
@@ -36,6 +37,7 @@ from services.robot_bridge.drivers import (
 from services.robot_bridge.image_message import encode_png
 from services.robot_bridge.journal import Journal
 from services.robot_bridge.lights import LedPattern
+from services.robot_bridge.motion import A_MAX, V_MAX
 
 __all__ = ["Executor", "Hardware", "Program", "ProgramStep"]
 
@@ -116,8 +118,8 @@ class Executor:
         *,
         emit: Callable[[BaseModel], None],
         emit_image: Callable[[CaptureRecord, bytes], None],
-        joint_speed: float = 1.05,
-        joint_acceleration: float = 1.4,
+        joint_speed: float = V_MAX,
+        joint_acceleration: float = A_MAX,
     ) -> None:
         self.hw, self.journal, self.images_dir = hardware, journal, images_dir
         self._emit, self._emit_image = emit, emit_image
@@ -137,8 +139,12 @@ class Executor:
     def resume(self) -> None:
         self._resume.set()
 
+    def reset(self) -> None:
+        """Forget an earlier job's cancel: call before the next job can be cancelled."""
+        self._cancelled.clear()
+
     def cancel(self) -> None:
-        """Stop mid-trajectory and abandon the program."""
+        """Stop mid-trajectory and abandon the program (until `reset`)."""
         self._cancelled.set()
         self._resume.set()
         self.hw.robot.stopJ()
@@ -168,16 +174,26 @@ class Executor:
             ExecutionCancelledError: `cancel` was called.
             ExecutionInterruptedError: ``shutting_down`` was set (done steps are journalled).
         """
-        self._cancelled.clear()
         done = self.journal.done(job_id)
         reports: list[StepReport] = []
         covered: dict[int, NDArray[np.int64]] = {}
         for step in program.steps:
             if step.step in done:
                 entry = done[step.step]
+                if entry.capture.viewpoint_id != step.viewpoint_id:
+                    raise ExecutionError(
+                        job_id,
+                        step.step,
+                        f"the journal has viewpoint {entry.capture.viewpoint_id} at this step but "
+                        f"the program has {step.viewpoint_id}: the program changed since the "
+                        "steps were taken (software or cell change); clear the job from the "
+                        "journal to execute it again",
+                    )
                 reports.append(_report(entry.capture, resumed=True))
                 covered[step.step] = entry.covered
                 continue
+            if self._cancelled.is_set():
+                raise ExecutionCancelledError(job_id, step.step, "the job was cancelled")
             if shutting_down is not None and shutting_down.is_set():
                 raise ExecutionInterruptedError(
                     job_id,
@@ -199,6 +215,7 @@ class Executor:
         if self.hw.fixture.setup() != step.setup:
             self._change_setup(job_id, program, step)
         if abs(self.hw.turntable.angle() - step.turntable_rad) > 1e-9:
+            self._move(job_id, step.step, program.home_q)  # the part turns clear of the arm
             self._command(
                 job_id,
                 step.step,
@@ -222,7 +239,7 @@ class Executor:
                 levels=levels,
                 time_ns=time.time_ns(),
             ),
-            lambda: self.hw.lights.set_levels(step.levels) or True,
+            lambda: _done(self.hw.lights.set_levels(step.levels)),
         )
         self._move(job_id, step.step, step.q)
         self._emit(
@@ -234,7 +251,10 @@ class Executor:
         path = self.images_dir / job_id / name
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".png.tmp")
-        tmp.write_bytes(png)
+        with open(tmp, "wb") as f:
+            f.write(png)
+            f.flush()
+            os.fsync(f.fileno())
         tmp.replace(path)  # a journalled step always has its whole image
         points = imaged(shot, step)
         h, w = shot.image.shape
@@ -303,6 +323,8 @@ class Executor:
         self._emit(command)
         while True:
             self._resume.wait()  # paused: (re)start the move once resumed
+            if self._cancelled.is_set():  # a cancel also wakes a pause: never move on it
+                raise ExecutionCancelledError(job_id, step, "the job was cancelled; arm stopped")
             start = time.monotonic()
             arrived = act()
             self._emit(
@@ -321,6 +343,11 @@ class Executor:
                 raise ExecutionCancelledError(job_id, step, "the job was cancelled; arm stopped")
             if arrived:
                 return
+
+
+def _done(_: None) -> bool:
+    """A command that returns nothing has completed."""
+    return True
 
 
 def _report(capture: CaptureRecord, *, resumed: bool) -> StepReport:

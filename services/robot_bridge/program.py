@@ -127,15 +127,19 @@ def build_program(
 
 def _blocked_moves(scene: CollisionScene | None, reach: Reach, visit: list[int]) -> dict[int, str]:
     """The stops whose straight joint move from the previous stop (from home after a setup
-    change) collides, with the first colliding pair; all moves in one batch per group."""
+    change or a turntable turn) collides, with the first colliding pair; all moves in one
+    batch per group."""
     if scene is None or not visit:
         return {}
     home = np.array(HOME_Q)
     setup = reach.setup_index[visit]
     angle = reach.angle_rad[visit]
+    # from home after a setup change or a turn of the table (the arm parks for both)
     starts = np.array(
         [
-            reach.q[visit[k - 1]] if k and setup[k - 1] == setup[k] else home
+            reach.q[visit[k - 1]]
+            if k and setup[k - 1] == setup[k] and angle[k - 1] == angle[k]
+            else home
             for k in range(len(visit))
         ]
     )

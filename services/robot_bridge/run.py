@@ -16,7 +16,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
+from common.errors import ExecutionError
 from common.execution import ExecutionReport
 from common.jobs import JobRequest
 from common.models import Plan, Viewpoint
@@ -77,12 +79,19 @@ def execute_job(
     request = JobRequest.from_bytes(fetch(task.blobs["request"]))
     settings = request.execute
     if settings is None:
-        raise ValueError(f"job {task.job_id} did not ask for execution")
+        raise ExecutionError(task.job_id, 0, "the job did not ask for execution")
     plan_bytes = fetch(task.blobs["plan"])
-    plan = Plan.model_validate_json(plan_bytes)
+    try:
+        plan = Plan.model_validate_json(plan_bytes)
+    except ValidationError as exc:  # another attempt reads the same bytes: not retryable
+        raise ExecutionError(task.job_id, 0, f"the plan does not validate: {exc}") from exc
     mesh_bytes = fetch(task.blobs["mesh"])
     source = PartSource(request.part_name, request.file_name, mesh_bytes, request.units)
     mesh = load_source(source, repair=request.repair)
+    if mesh.source_sha256 != plan.part.sha256:
+        raise ExecutionError(
+            task.job_id, 0, f"the plan is for another part than {source.file_name!r}"
+        )
     caster = RayCaster.for_mesh(mesh)
     cell = Cell.with_turntable(settings.turntable_stops)
     if settings.flip:
@@ -188,4 +197,6 @@ def _planned_mask(
         max_incidence_rad=math.radians(plan.settings.max_incidence_deg),
         density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
         seed=verification_seed(plan.settings),
+        footprint=plan.settings.footprint,
+        ups=np.array([v.up for v in plan.viewpoints]),
     ).covered

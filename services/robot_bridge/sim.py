@@ -81,8 +81,20 @@ class _Clock:
         self._stop = threading.Event()
 
     def run(self, duration_s: float, advance: object) -> bool:
-        """Call ``advance(t)`` over simulated time 0 → duration; False if stopped before the end."""
-        self._stop.clear()
+        """Call ``advance(t)`` over simulated time 0 → duration; False if stopped before the end.
+
+        A stop that came before the move stops it at once (the executor retries after a pause),
+        so a stop is never lost between two moves; the flag is cleared when the move ends.
+        """
+        try:
+            return self._run(duration_s, advance)
+        finally:
+            self._stop.clear()
+
+    def _run(self, duration_s: float, advance: object) -> bool:
+        if self._stop.is_set():
+            advance(0.0)  # type: ignore[operator]
+            return False
         if math.isinf(self.speedup):
             advance(duration_s)  # type: ignore[operator]
             return True

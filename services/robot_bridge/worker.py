@@ -108,12 +108,18 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
         if event.kind == "job_cancelled":
             log.warning("job %s cancelled: stopping the arm", event.job_id)
             executor.cancel()
+        elif event.kind in ("requeued", "dead") and event.stage == "execute":
+            # the lease is lost (expired, or this bridge was taken for gone): the task is
+            # someone else's now, so this cell must not drive it on
+            log.warning("job %s: execute task %s; stopping the arm", event.job_id, event.kind)
+            executor.cancel()
 
     bus.subscribe(keys.robot(config.cell, "stop"), lambda *_: executor.pause())
     bus.subscribe(keys.robot(config.cell, "resume"), lambda *_: executor.resume())
 
     def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
         # the job's own events only while it runs: a cancel stops the arm at once
+        executor.reset()
         unsubscribe = bus.subscribe(keys.events(task.job_id), on_event)
         try:
             status = bus.request(keys.status, StatusRequest(job_id=task.job_id), JobStatus)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from common.camera import CameraModel
-from common.errors import ExecutionCancelledError, ExecutionInterruptedError
+from common.errors import ExecutionCancelledError, ExecutionError, ExecutionInterruptedError
 from common.execution import CaptureRecord, RobotAck, RobotCommand
 from common.models import Viewpoint
 from common.raycast import RayCaster
@@ -183,3 +183,46 @@ def test_pause_holds_mid_trajectory_and_resume_finishes_the_move(part, tmp_path:
     acks = [m for m in slow.messages if isinstance(m, RobotAck) and m.command == "moveJ"]
     assert [a.ok for a in acks] == [False, True]
     np.testing.assert_allclose(slow.hardware.robot.getActualQ(), program.steps[0].q, atol=1e-12)
+
+
+def test_cancel_while_paused_never_moves_the_arm_again(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(1), cell)
+    slow = _Cell(part, tmp_path, speedup=1.0, cell=cell)
+    held: list[list[float]] = []
+
+    def pause_then_cancel() -> None:
+        slow.executor.pause()
+        threading.Event().wait(0.1)
+        held.append(slow.hardware.robot.getActualQ())
+        slow.executor.cancel()
+
+    threading.Timer(0.5, pause_then_cancel).start()
+    with pytest.raises(ExecutionCancelledError):
+        slow.run(program)
+    np.testing.assert_allclose(slow.hardware.robot.getActualQ(), held[0], atol=1e-12)
+    assert slow.images == []
+
+
+def test_a_cancel_before_the_run_stops_it_before_any_motion(part, tmp_path: Path) -> None:
+    cell = Cell()
+    program = _program(part, _outer_wall_views(2), cell)
+    fast = _Cell(part, tmp_path, speedup=math.inf, cell=cell)
+    fast.executor.cancel()  # e.g. while the bridge was still building the program
+    with pytest.raises(ExecutionCancelledError):
+        fast.run(program)
+    assert fast.commands("moveJ") == [] and fast.hardware.robot.moving_s == 0.0  # type: ignore[attr-defined]
+    fast.executor.reset()  # the next job
+    reports, _ = fast.run(program)
+    assert len(reports) == 2
+
+
+def test_a_journal_from_another_program_is_refused(part, tmp_path: Path) -> None:
+    cell = Cell()
+    views = _outer_wall_views(3)
+    first = _Cell(part, tmp_path, speedup=math.inf, cell=cell)
+    first.run(_program(part, views, cell))
+    first.journal.close()
+    changed = _program(part, views[::-1], cell)  # the same job, its steps in another order
+    with pytest.raises(ExecutionError, match="program changed"):
+        _Cell(part, tmp_path, speedup=math.inf, cell=cell).run(changed)
