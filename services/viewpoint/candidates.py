@@ -197,7 +197,8 @@ def _reach_pairs(points: Points, centres: Points, reach_m: float) -> _Pairs:
         cKDTree(points), reach_m, output_type="ndarray"
     )  # every (centre, point) pair within reach, found in C
     rows = near["i"].astype(np.int64)
-    order = np.lexsort((near["j"], rows))
+    # by centre, then point: one int64 key (pairs are distinct, so any sort gives this order)
+    order = np.argsort(rows * len(points) + near["j"])
     counts = np.bincount(rows, minlength=len(centres))
     indptr = np.concatenate([[0], np.cumsum(counts)])
     return _Pairs(indptr, near["j"][order].astype(np.int64))

@@ -120,6 +120,37 @@ def prune_redundant(matrix: csc_matrix, selected: np.ndarray) -> np.ndarray:
         counts[sub.indices[sub.indptr[j] : sub.indptr[j + 1]]] -= 1
 
 
+def _expand(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(id, member) of every stored entry of the compressed rows or columns ``ids``."""
+    starts = indptr[ids]
+    counts = indptr[ids + 1] - starts
+    return np.repeat(ids, counts), indices[_runs(starts, counts)]
+
+
+def _runs(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The positions ``starts[i] : starts[i] + counts[i]`` for every i, concatenated."""
+    ends = np.cumsum(counts)
+    if len(ends) == 0:
+        return ends
+    # each position's offset inside the output, shifted by its run's start less the run's offset
+    return np.arange(ends[-1]) + np.repeat(starts - ends + counts, counts)
+
+
+def _members(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """The members of every one of the compressed rows or columns ``ids``, concatenated."""
+    if len(ids) == 1:
+        return indices[indptr[ids[0]] : indptr[ids[0] + 1]]
+    starts = indptr[ids]
+    return indices[_runs(starts, indptr[ids + 1] - starts)]
+
+
+def _covering_all(rows: csr_matrix, need: np.ndarray) -> np.ndarray:
+    """Sorted candidates covering every one of the distinct points ``need`` (rows of CSR)."""
+    # a candidate covers them all when it appears in every one of their rows
+    hits = np.bincount(_members(rows.indptr, rows.indices, need), minlength=rows.shape[1])
+    return np.flatnonzero(hits == len(need))
+
+
 def merge_pairs(
     matrix: csc_matrix,
     selected: np.ndarray,
@@ -167,8 +198,7 @@ def merge_pairs(
             need = np.unique(both[loss[both] == 0])  # points only these two cover
             if len(need) == 0:
                 continue
-            hits = np.asarray(rows[need].sum(axis=0)).ravel()
-            able = np.flatnonzero(hits == len(need))
+            able = _covering_all(rows, need)
             if len(able) == 0:
                 continue
             new = int(able[0])
@@ -192,10 +222,8 @@ def relocate_views(matrix: csc_matrix, selected: np.ndarray, *, rows: csr_matrix
         mine = matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]
         alone = mine[counts[mine] == 1]
         counts[mine] -= 1
-        if len(alone):  # candidates covering every point only this view covers
-            able = np.flatnonzero(np.asarray(rows[alone].sum(axis=0)).ravel() == len(alone))
-        else:
-            able = np.array([c])
+        # candidates covering every point only this view covers
+        able = _covering_all(rows, alone) if len(alone) else np.array([c])
         score = (counts == 1).astype(np.int64) @ matrix[:, able]
         best = int(able[np.argmax(score)])  # the first best: deterministic
         current[i] = best
@@ -253,15 +281,6 @@ def improve_cover(
             break
         best = moved
     return np.sort(best)
-
-
-def _expand(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(id, member) of every stored entry of the compressed rows or columns ``ids``."""
-    starts, ends = indptr[ids], indptr[ids + 1]
-    counts = ends - starts
-    # position of each entry inside its run, added to the run's start
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    return np.repeat(ids, counts), indices[np.repeat(starts, counts) + offsets]
 
 
 def weighted_search(
@@ -355,7 +374,7 @@ def weighted_search(
         uncovered = np.flatnonzero((count == 0) & coverable)
         if len(uncovered):  # harder points weigh more
             weight[uncovered] += 1
-            np.add.at(score, _expand(rp, ri, uncovered)[1], 1.0)
+            np.add.at(score, _members(rp, ri, uncovered), 1.0)
     return best
 
 
