@@ -59,7 +59,7 @@ class CandidateSettings:
     #: or when its normal view loses points to occlusion.
     spread_deg: float = 15.0
     #: Rolls per pose with the square footprint, spread over 0–90° (the square's symmetry).
-    rolls: int = 3
+    rolls: int = 2
 
 
 @dataclass(frozen=True)
