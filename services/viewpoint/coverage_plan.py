@@ -64,6 +64,9 @@ class CoverSettings:
     incidence_margin_rad: float = 0.01
     #: Swaps of the row-weighting local search after greedy and merges (`weighted_search`).
     search_steps: int = 3000
+    #: Swaps of the same search after each repair round: the few views a repair adds are
+    #: merged away early or not at all (on the bench parts, within 310 swaps).
+    repair_search_steps: int = 500
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
     #: Rounds of the repair against the check sample.
@@ -194,10 +197,10 @@ def plan_by_cover(
         selected = improve_cover(
             rows, np.concatenate([selected, added]), focal, merge_radius_m=2 * reach
         )
-        if settings.search_steps:
+        if settings.repair_search_steps:
             rows.sort_indices()
             selected = np.sort(
-                weighted_search(rows, selected, steps=settings.search_steps // 2, seed=seed)
+                weighted_search(rows, selected, steps=settings.repair_search_steps, seed=seed)
             )
         counts[f"improved{round_}"] = len(selected)
     counts["final"] = len(selected)
