@@ -327,8 +327,11 @@ def weighted_search(
         chosen[j] = True
         if len(fresh):  # newly covered: no other candidate gains them any more
             point, col = _expand(rp, ri, fresh)
-            keep = ~chosen[col]
-            np.subtract.at(score, col[keep], weight[point[keep]])
+            # one bincount beats ufunc.at on these long runs; weights are whole numbers, so
+            # the sums are exact in any order
+            gone = np.bincount(col, weights=weight[point], minlength=c)
+            gone[chosen] = 0.0
+            np.subtract(score, gone, out=score)
         np.add.at(score, owner[shared], weight[shared])  # their sole view no longer is
         owner[mine] += j
         score[j] = -weight[mine[count[mine] == 1]].sum()
@@ -342,7 +345,7 @@ def weighted_search(
         lost, alone = mine[count[mine] == 0], mine[count[mine] == 1]
         if len(lost):  # uncovered again: every candidate covering them gains them
             point, col = _expand(rp, ri, lost)
-            np.add.at(score, col, weight[point])
+            np.add(score, np.bincount(col, weights=weight[point], minlength=c), out=score)
         np.subtract.at(score, owner[alone], weight[alone])  # now their sole view
 
     def pick(cols: np.ndarray) -> int:
@@ -374,7 +377,7 @@ def weighted_search(
         uncovered = np.flatnonzero((count == 0) & coverable)
         if len(uncovered):  # harder points weigh more
             weight[uncovered] += 1
-            np.add.at(score, _members(rp, ri, uncovered), 1.0)
+            score += np.bincount(_members(rp, ri, uncovered), minlength=c)
     return best
 
 
