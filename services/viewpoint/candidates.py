@@ -59,7 +59,7 @@ class CandidateSettings:
     #: or when its normal view loses points to occlusion.
     spread_deg: float = 15.0
     #: Rolls per pose with the square footprint, spread over 0–90° (the square's symmetry).
-    rolls: int = 3
+    rolls: int = 2
 
 
 @dataclass(frozen=True)
@@ -197,7 +197,8 @@ def _reach_pairs(points: Points, centres: Points, reach_m: float) -> _Pairs:
         cKDTree(points), reach_m, output_type="ndarray"
     )  # every (centre, point) pair within reach, found in C
     rows = near["i"].astype(np.int64)
-    order = np.lexsort((near["j"], rows))
+    # by centre, then point: one int64 key (pairs are distinct, so any sort gives this order)
+    order = np.argsort(rows * len(points) + near["j"])
     counts = np.bincount(rows, minlength=len(centres))
     indptr = np.concatenate([[0], np.cumsum(counts)])
     return _Pairs(indptr, near["j"][order].astype(np.int64))

@@ -120,6 +120,37 @@ def prune_redundant(matrix: csc_matrix, selected: np.ndarray) -> np.ndarray:
         counts[sub.indices[sub.indptr[j] : sub.indptr[j + 1]]] -= 1
 
 
+def _expand(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(id, member) of every stored entry of the compressed rows or columns ``ids``."""
+    starts = indptr[ids]
+    counts = indptr[ids + 1] - starts
+    return np.repeat(ids, counts), indices[_runs(starts, counts)]
+
+
+def _runs(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The positions ``starts[i] : starts[i] + counts[i]`` for every i, concatenated."""
+    ends = np.cumsum(counts)
+    if len(ends) == 0:
+        return ends
+    # each position's offset inside the output, shifted by its run's start less the run's offset
+    return np.arange(ends[-1]) + np.repeat(starts - ends + counts, counts)
+
+
+def _members(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """The members of every one of the compressed rows or columns ``ids``, concatenated."""
+    if len(ids) == 1:
+        return indices[indptr[ids[0]] : indptr[ids[0] + 1]]
+    starts = indptr[ids]
+    return indices[_runs(starts, indptr[ids + 1] - starts)]
+
+
+def _covering_all(rows: csr_matrix, need: np.ndarray) -> np.ndarray:
+    """Sorted candidates covering every one of the distinct points ``need`` (rows of CSR)."""
+    # a candidate covers them all when it appears in every one of their rows
+    hits = np.bincount(_members(rows.indptr, rows.indices, need), minlength=rows.shape[1])
+    return np.flatnonzero(hits == len(need))
+
+
 def merge_pairs(
     matrix: csc_matrix,
     selected: np.ndarray,
@@ -167,8 +198,7 @@ def merge_pairs(
             need = np.unique(both[loss[both] == 0])  # points only these two cover
             if len(need) == 0:
                 continue
-            hits = np.asarray(rows[need].sum(axis=0)).ravel()
-            able = np.flatnonzero(hits == len(need))
+            able = _covering_all(rows, need)
             if len(able) == 0:
                 continue
             new = int(able[0])
@@ -192,10 +222,8 @@ def relocate_views(matrix: csc_matrix, selected: np.ndarray, *, rows: csr_matrix
         mine = matrix.indices[matrix.indptr[c] : matrix.indptr[c + 1]]
         alone = mine[counts[mine] == 1]
         counts[mine] -= 1
-        if len(alone):  # candidates covering every point only this view covers
-            able = np.flatnonzero(np.asarray(rows[alone].sum(axis=0)).ravel() == len(alone))
-        else:
-            able = np.array([c])
+        # candidates covering every point only this view covers
+        able = _covering_all(rows, alone) if len(alone) else np.array([c])
         score = (counts == 1).astype(np.int64) @ matrix[:, able]
         best = int(able[np.argmax(score)])  # the first best: deterministic
         current[i] = best
@@ -255,15 +283,6 @@ def improve_cover(
     return np.sort(best)
 
 
-def _expand(indptr: np.ndarray, indices: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(id, member) of every stored entry of the compressed rows or columns ``ids``."""
-    starts, ends = indptr[ids], indptr[ids + 1]
-    counts = ends - starts
-    # position of each entry inside its run, added to the run's start
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    return np.repeat(ids, counts), indices[np.repeat(starts, counts) + offsets]
-
-
 def weighted_search(
     matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int
 ) -> np.ndarray:
@@ -308,8 +327,11 @@ def weighted_search(
         chosen[j] = True
         if len(fresh):  # newly covered: no other candidate gains them any more
             point, col = _expand(rp, ri, fresh)
-            keep = ~chosen[col]
-            np.subtract.at(score, col[keep], weight[point[keep]])
+            # one bincount beats ufunc.at on these long runs; weights are whole numbers, so
+            # the sums are exact in any order
+            gone = np.bincount(col, weights=weight[point], minlength=c)
+            gone[chosen] = 0.0
+            np.subtract(score, gone, out=score)
         np.add.at(score, owner[shared], weight[shared])  # their sole view no longer is
         owner[mine] += j
         score[j] = -weight[mine[count[mine] == 1]].sum()
@@ -323,7 +345,7 @@ def weighted_search(
         lost, alone = mine[count[mine] == 0], mine[count[mine] == 1]
         if len(lost):  # uncovered again: every candidate covering them gains them
             point, col = _expand(rp, ri, lost)
-            np.add.at(score, col, weight[point])
+            np.add(score, np.bincount(col, weights=weight[point], minlength=c), out=score)
         np.subtract.at(score, owner[alone], weight[alone])  # now their sole view
 
     def pick(cols: np.ndarray) -> int:
@@ -355,7 +377,7 @@ def weighted_search(
         uncovered = np.flatnonzero((count == 0) & coverable)
         if len(uncovered):  # harder points weigh more
             weight[uncovered] += 1
-            np.add.at(score, _expand(rp, ri, uncovered)[1], 1.0)
+            score += np.bincount(_members(rp, ri, uncovered), minlength=c)
     return best
 
 
