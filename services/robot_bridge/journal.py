@@ -1,7 +1,9 @@
 """The bridge's journal of executed steps: what the cell has already done, durable across crashes.
 
-A step is journalled once its image is on disk, in one SQLite transaction with its capture
-metadata and the verification points it shows in focus. A bridge that restarts, or is handed
+A job's program (its steps, in order) is kept before the first step, so a resumed run drives
+exactly that program, whatever changed since. A step is journalled once its image is on disk,
+in one SQLite transaction with its capture metadata and the verification points it shows in
+focus. A bridge that restarts, or is handed
 the same task again, reads the journal and skips every step in it, so no motion and no capture
 is repeated. The journal belongs to the cell (one robot, one journal), like its controller.
 """
@@ -26,6 +28,10 @@ CREATE TABLE IF NOT EXISTS steps (
     capture TEXT NOT NULL,
     covered BLOB NOT NULL,
     PRIMARY KEY (job_id, step)
+);
+CREATE TABLE IF NOT EXISTS programs (
+    job_id TEXT PRIMARY KEY,
+    program TEXT NOT NULL
 );
 """
 
@@ -64,6 +70,18 @@ class Journal:
             )
             for step, capture, covered in rows
         }
+
+    def program(self, job_id: str) -> str | None:
+        """The program a job was started with (JSON), or None if it has not started here."""
+        row = self._db.execute("SELECT program FROM programs WHERE job_id = ?", (job_id,))
+        found = row.fetchone()
+        return None if found is None else str(found[0])
+
+    def keep_program(self, job_id: str, program: str) -> None:
+        """Keep a job's program before its first step, so a resumed run drives the same one."""
+        self._db.execute(
+            "INSERT OR IGNORE INTO programs (job_id, program) VALUES (?, ?)", (job_id, program)
+        )
 
     def record(self, capture: CaptureRecord, covered: NDArray[np.integer]) -> None:
         """Journal a done step; recording the same step again keeps the first record."""

@@ -9,6 +9,7 @@ the joint-space tour that takes least time; both cycle times are reported.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -45,6 +46,55 @@ class CellProgram:
     cycle_time_tsp_s: float
     #: Moves between stops that collide (``path_check="report"``), in program order.
     blocked_moves: tuple[BlockedMove, ...] = ()
+
+    def to_json(self) -> str:
+        """The program as JSON, exactly (floats round-trip), for the journal."""
+        return json.dumps(
+            {
+                "home_q": self.program.home_q.tolist(),
+                "steps": [
+                    {
+                        "step": s.step,
+                        "viewpoint_id": s.viewpoint_id,
+                        "q": s.q.tolist(),
+                        "turntable_rad": s.turntable_rad,
+                        "setup": s.setup,
+                        "setup_name": s.setup_name,
+                        "camera_in_part": s.camera_in_part.tolist(),
+                        "levels": s.levels.astype(np.uint8).tobytes().hex(),
+                    }
+                    for s in self.program.steps
+                ],
+                "unreachable": [u.model_dump() for u in self.unreachable],
+                "cycle_time_paper_s": self.cycle_time_paper_s,
+                "cycle_time_tsp_s": self.cycle_time_tsp_s,
+                "blocked_moves": [m.model_dump() for m in self.blocked_moves],
+            }
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> CellProgram:
+        raw = json.loads(text)
+        steps = tuple(
+            ProgramStep(
+                step=s["step"],
+                viewpoint_id=s["viewpoint_id"],
+                q=np.array(s["q"]),
+                turntable_rad=s["turntable_rad"],
+                setup=s["setup"],
+                setup_name=s["setup_name"],
+                camera_in_part=np.array(s["camera_in_part"]),
+                levels=np.frombuffer(bytes.fromhex(s["levels"]), dtype=np.uint8).copy(),
+            )
+            for s in raw["steps"]
+        )
+        return cls(
+            Program(steps, np.array(raw["home_q"])),
+            tuple(UnreachableView.model_validate(u) for u in raw["unreachable"]),
+            raw["cycle_time_paper_s"],
+            raw["cycle_time_tsp_s"],
+            tuple(BlockedMove.model_validate(m) for m in raw["blocked_moves"]),
+        )
 
 
 def build_program(

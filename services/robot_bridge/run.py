@@ -26,7 +26,7 @@ from common.wire import TaskLease
 from services.robot_bridge.cell import Cell
 from services.robot_bridge.drivers import Shot
 from services.robot_bridge.execution import Executor, Hardware, ProgramStep
-from services.robot_bridge.program import build_program
+from services.robot_bridge.program import CellProgram, build_program
 from vantage.tasks import TaskOutput
 
 if TYPE_CHECKING:
@@ -100,14 +100,19 @@ def execute_job(
     sim_camera = executor.hw.camera
     sim_camera.load(mesh, caster, camera, cell, settings.image_px)  # type: ignore[attr-defined]
     ring = executor.hw.lights.ring  # type: ignore[attr-defined]
-    with threadpool_limits(1):  # small least-squares fits: threads only contend
-        cell_program = build_program(
-            plan,
-            cell,
-            settings,
-            lighting=lambda vp: segment_lighting(mesh, caster, camera, ring, vp),
-            part=mesh if settings.collision_check else None,
-        )
+    kept = executor.journal.program(task.job_id)
+    if kept is not None:  # resuming: the steps journalled so far are steps of this program
+        cell_program = CellProgram.from_json(kept)
+    else:
+        with threadpool_limits(1):  # small least-squares fits: threads only contend
+            cell_program = build_program(
+                plan,
+                cell,
+                settings,
+                lighting=lambda vp: segment_lighting(mesh, caster, camera, ring, vp),
+                part=mesh if settings.collision_check else None,
+            )
+        executor.journal.keep_program(task.job_id, cell_program.to_json())
 
     sample = verification_sample(mesh, plan.settings)
     tree = cKDTree(sample.points)

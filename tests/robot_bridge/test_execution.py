@@ -226,3 +226,26 @@ def test_a_journal_from_another_program_is_refused(part, tmp_path: Path) -> None
     changed = _program(part, views[::-1], cell)  # the same job, its steps in another order
     with pytest.raises(ExecutionError, match="program changed"):
         _Cell(part, tmp_path, speedup=math.inf, cell=cell).run(changed)
+
+
+def test_a_kept_program_round_trips_exactly(part, tmp_path: Path) -> None:
+    from common.execution import BlockedMove, UnreachableView
+    from services.robot_bridge.program import CellProgram
+
+    program = _program(part, _outer_wall_views(3), Cell())
+    kept = CellProgram(
+        program,
+        (UnreachableView(viewpoint_id=9, reason="out of reach", surface_share=0.01),),
+        12.5,
+        10.25,
+        (BlockedMove(step=1, viewpoint_id=1, pair="camera–part"),),
+    )
+    journal = Journal(tmp_path)
+    journal.keep_program("job-1", kept.to_json())
+    journal.keep_program("job-1", "{}")  # the first program stays
+    back = CellProgram.from_json(journal.program("job-1") or "")
+    assert back.to_json() == kept.to_json()
+    for a, b in zip(back.program.steps, kept.program.steps, strict=True):
+        assert np.array_equal(a.q, b.q) and np.array_equal(a.levels, b.levels)
+        assert np.array_equal(a.camera_in_part, b.camera_in_part)
+    assert journal.program("job-2") is None
