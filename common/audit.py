@@ -127,12 +127,10 @@ def _schema(model: type[BaseModel]) -> dict[str, Any]:
 
 @functools.cache
 def _foxglove_schema(name: str) -> dict[str, Any]:
-    """An official Foxglove JSON Schema, from the package data the scene export ships."""
-    from importlib.resources import files
+    """An official Foxglove JSON Schema, as the scene export ships it."""
+    from vantage.scene import foxglove_schema
 
-    schema: dict[str, Any] = json.loads(
-        files("vantage").joinpath("data", "foxglove", f"{name}.json").read_text()
-    )
+    schema: dict[str, Any] = json.loads(foxglove_schema(name))
     return schema
 
 

@@ -10,8 +10,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from common.errors import VantageError
+
+if TYPE_CHECKING:
+    from common.models import PlanSettings
 
 __all__ = ["main"]
 
@@ -59,6 +63,42 @@ def _add_plan_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="drop degenerate and duplicate faces instead of refusing the mesh",
     )
+    parser.add_argument(
+        "--method",
+        choices=["paper", "cover"],
+        default="paper",
+        help="paper: the paper's segmentation (default); cover: coverage-driven set cover",
+    )
+    parser.add_argument(
+        "--footprint",
+        choices=["circle", "square"],
+        default="circle",
+        help="what a view images: the FOV circle (default) or the square ROI (--method cover)",
+    )
+    parser.add_argument(
+        "--ilp-seconds",
+        type=float,
+        default=0.0,
+        help="with --method cover: time limit of the ILP polish (default: 0, skipped)",
+    )
+
+
+def plan_settings(args: argparse.Namespace) -> PlanSettings:
+    """The `PlanSettings` the options of `_add_plan_options` ask for."""
+    from common.models import PlanSettings
+
+    return PlanSettings(
+        seed=args.seed,
+        search=args.search,
+        points_per_fov=args.points_per_fov,
+        max_incidence_deg=args.max_incidence_deg,
+        regions=args.regions,
+        presegment=args.presegment.replace("-", "_"),
+        planar_restarts=args.planar_restarts,
+        method=args.method,
+        footprint=args.footprint,
+        ilp_seconds=args.ilp_seconds,
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -79,24 +119,6 @@ def _parser() -> argparse.ArgumentParser:
         help="units of the mesh file (required for files)",
     )
     _add_plan_options(plan)
-    plan.add_argument(
-        "--method",
-        choices=["paper", "cover"],
-        default="paper",
-        help="paper: the paper's segmentation (default); cover: coverage-driven set cover",
-    )
-    plan.add_argument(
-        "--footprint",
-        choices=["circle", "square"],
-        default="circle",
-        help="what a view images: the FOV circle (default) or the square ROI (--method cover)",
-    )
-    plan.add_argument(
-        "--ilp-seconds",
-        type=float,
-        default=0.0,
-        help="with --method cover: time limit of the ILP polish (default: 0, skipped)",
-    )
     plan.add_argument("--out", type=Path, default=Path("plan.json"), help="plan JSON to write")
     plan.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
     plan.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
@@ -456,7 +478,6 @@ def main(argv: list[str] | None = None) -> int:
 def _plan(args: argparse.Namespace) -> int:
     """``vantage plan``: plan one part, write the plan (and picture), print the metrics."""
     from common.camera import load_camera
-    from common.models import PlanSettings
     from vantage import __version__
     from vantage.parts import load_source, part_source
     from vantage.pipeline import plan_part
@@ -465,18 +486,7 @@ def _plan(args: argparse.Namespace) -> int:
     source = part_source(args.part, args.units)
     mesh = load_source(source, repair=args.repair)
     camera = load_camera(args.camera)
-    settings = PlanSettings(
-        seed=args.seed,
-        search=args.search,
-        points_per_fov=args.points_per_fov,
-        max_incidence_deg=args.max_incidence_deg,
-        regions=args.regions,
-        presegment=args.presegment.replace("-", "_"),
-        planar_restarts=args.planar_restarts,
-        method=args.method,
-        footprint=args.footprint,
-        ilp_seconds=args.ilp_seconds,
-    )
+    settings = plan_settings(args)
     with stage_progress(source.name, enabled=not args.quiet) as progress:
         run = plan_part(
             mesh, camera, settings, software=f"vantage {__version__}", progress=progress

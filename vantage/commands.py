@@ -157,20 +157,6 @@ def _up(args: argparse.Namespace) -> int:
     return 0
 
 
-def _settings(args: argparse.Namespace) -> object:
-    from common.models import PlanSettings
-
-    return PlanSettings(
-        seed=args.seed,
-        search=args.search,
-        points_per_fov=args.points_per_fov,
-        max_incidence_deg=args.max_incidence_deg,
-        regions=args.regions,
-        presegment=args.presegment.replace("-", "_"),
-        planar_restarts=args.planar_restarts,
-    )
-
-
 def _execute_settings(args: argparse.Namespace) -> ExecuteSettings | None:
     from common.execution import ExecuteSettings
 
@@ -287,6 +273,7 @@ def _submit(args: argparse.Namespace) -> int:
         _write_execution(result.execution_json, args)
         return 0
     from common.camera import load_camera
+    from vantage.cli import plan_settings
     from vantage.client import Client
     from vantage.parts import part_source
 
@@ -294,7 +281,7 @@ def _submit(args: argparse.Namespace) -> int:
         reply = Client(bus).submit(
             part_source(args.part, args.units),
             load_camera(args.camera),
-            _settings(args),
+            plan_settings(args),
             repair=args.repair,  # type: ignore[arg-type]
             idempotency_key=args.idempotency_key,
             execute=_execute_settings(args),
@@ -311,6 +298,7 @@ def _submit_and_wait(
 ) -> ResultReply:
     from common.audit import AuditRecorder
     from common.camera import load_camera
+    from vantage.cli import plan_settings
     from vantage.client import Client
     from vantage.parts import part_source
 
@@ -325,7 +313,7 @@ def _submit_and_wait(
         job = client.submit(
             source,
             camera,
-            _settings(args),  # type: ignore[arg-type]
+            plan_settings(args),
             repair=args.repair,
             idempotency_key=key,
             execute=_execute_settings(args),

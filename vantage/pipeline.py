@@ -39,7 +39,7 @@ from services.segmenter.planar import PlanarSegmentation, segment_planar, segmen
 from services.viewpoint.coverage_plan import CoverPlan, CoverSettings, blind_mask, plan_by_cover
 from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_views
 from services.viewpoint.placement import up_vectors
-from services.viewpoint.regions import assign_regions, traversal_order
+from services.viewpoint.regions import Regions, assign_regions, traversal_order
 
 __all__ = [
     "COVER_STAGES",
@@ -340,7 +340,6 @@ def finish_stage(
     timer: Callable[..., AbstractContextManager[None]] = _untimed,
 ) -> Finished:
     """Stages "regions" and "coverage", joined over every patch's viewpoints: the plan."""
-    seed = settings.seed
     max_inc = math.radians(settings.max_incidence_deg)
     density = planning_density(camera, settings.points_per_fov)
     points, normals = sample.points, sample.normals
@@ -348,24 +347,10 @@ def finish_stage(
     positions = np.array([p.position for p in placed])
     directions = np.array([p.direction for p in placed])
 
-    with timer("regions"):
-        regions = assign_regions(
-            positions, directions, k=settings.regions, seed=derive_seed(seed, _REGIONS)
-        )
-        order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
-        ups = up_vectors(directions)
-
-    with timer("coverage"):
-        coverage = verify_coverage(
-            mesh,
-            positions,
-            directions,
-            camera,
-            caster,
-            max_incidence_rad=max_inc,
-            density_per_m2=settings.verify_points_per_mm2 * 1e6,
-            seed=derive_seed(seed, _VERIFY),
-        )
+    ups = up_vectors(directions)
+    regions, order, coverage = _order_and_verify(
+        mesh, caster, positions, directions, ups, camera, settings, timer
+    )
 
     view_of_point = np.empty(len(points), dtype=np.int64)
     patch_of_view = _patch_of_views(placed, planar.labels)
@@ -426,6 +411,39 @@ def finish_stage(
     return Finished(plan, view_of_point, coverage)
 
 
+def _order_and_verify(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    ups: np.ndarray,
+    camera: CameraModel,
+    settings: PlanSettings,
+    timer: Callable[..., AbstractContextManager[None]],
+) -> tuple[Regions, np.ndarray, CoverageReport]:
+    """Stages "regions" (regions and visiting order) and "coverage" (the verified coverage,
+    with the plan's footprint), shared by both planning methods."""
+    with timer("regions"):
+        regions = assign_regions(
+            positions, directions, k=settings.regions, seed=derive_seed(settings.seed, _REGIONS)
+        )
+        order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
+    with timer("coverage"):
+        coverage = verify_coverage(
+            mesh,
+            positions,
+            directions,
+            camera,
+            caster,
+            max_incidence_rad=math.radians(settings.max_incidence_deg),
+            density_per_m2=settings.verify_points_per_mm2 * 1e6,
+            seed=verification_seed(settings),
+            footprint=settings.footprint,
+            ups=ups,
+        )
+    return regions, order, coverage
+
+
 def verification_seed(settings: PlanSettings) -> int:
     """Seed of the independent sample a plan's coverage is verified on."""
     return derive_seed(settings.seed, _VERIFY)
@@ -455,28 +473,12 @@ def finish_cover(
     footprint and rolls. Uncovered verification points are then split into *blind* ones, which
     no camera at the stand-off can image (`blind_mask`), and the rest, which the plan left out.
     """
-    seed = settings.seed
     max_inc = math.radians(settings.max_incidence_deg)
     positions, directions, ups = cover.positions, cover.directions, cover.ups
-    with timer("regions"):
-        regions = assign_regions(
-            positions, directions, k=settings.regions, seed=derive_seed(seed, _REGIONS)
-        )
-        order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
-
+    regions, order, coverage = _order_and_verify(
+        mesh, caster, positions, directions, ups, camera, settings, timer
+    )
     with timer("coverage"):
-        coverage = verify_coverage(
-            mesh,
-            positions,
-            directions,
-            camera,
-            caster,
-            max_incidence_rad=max_inc,
-            density_per_m2=settings.verify_points_per_mm2 * 1e6,
-            seed=derive_seed(seed, _VERIFY),
-            footprint=settings.footprint,
-            ups=ups,
-        )
         missed = np.flatnonzero(~coverage.covered)
         normals = mesh.face_normals[_faces_of(caster, coverage.points[missed])]
         blind = blind_mask(

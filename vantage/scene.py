@@ -51,6 +51,7 @@ __all__ = [
     "ROOT_FRAME",
     "TOPICS",
     "SceneCapture",
+    "capture_messages",
     "export_scene",
     "foxglove_schema",
     "optical_matrix",
@@ -334,16 +335,16 @@ class SceneCapture:
     png: bytes
 
 
-def _capture_messages(capture: SceneCapture) -> list[tuple[str, dict[str, Any]]]:
-    stamp = {"sec": capture.time_ns // 1_000_000_000, "nsec": capture.time_ns % 1_000_000_000}
-    image = {
-        "timestamp": stamp,
-        "frame_id": "camera",
-        "data": base64.b64encode(capture.png).decode(),
-        "format": "png",
-    }
+def capture_messages(capture: SceneCapture) -> list[tuple[str, dict[str, Any]]]:
+    """A capture as Foxglove messages: its image and the part → camera transform at its time.
+
+    The robot bridge publishes the same two messages live, so its audit file shows them too.
+    """
+    from services.robot_bridge.image_message import compressed_image_message
+
+    image = compressed_image_message(capture.png, frame_id="camera", time_ns=capture.time_ns)
     pose = {
-        "timestamp": stamp,
+        "timestamp": image["timestamp"],
         "parent_frame_id": "part",
         "child_frame_id": "camera",
         "translation": _vec3(capture.position),
@@ -401,7 +402,7 @@ def export_scene(
     messages += [("/viewpoints", _poses(plan, stamp)), ("/frusta", _frusta(plan, depth, stamp))]
     timed = [(time_ns, topic, message) for topic, message in messages]
     for capture in captures:
-        timed += [(capture.time_ns, t, m) for t, m in _capture_messages(capture)]
+        timed += [(capture.time_ns, t, m) for t, m in capture_messages(capture)]
     metadata = {
         "part": plan.part.name,
         "part_sha256": plan.part.sha256,

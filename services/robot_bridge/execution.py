@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +43,7 @@ from services.robot_bridge.motion import A_MAX, V_MAX
 __all__ = ["Executor", "Hardware", "Program", "ProgramStep"]
 
 FloatArray = NDArray[np.float64]
+CommandName = Literal["moveJ", "turntable", "lights", "setup"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,27 +221,17 @@ class Executor:
             self._command(
                 job_id,
                 step.step,
-                RobotCommand(
-                    job_id=job_id,
-                    step=step.step,
-                    command="turntable",
-                    angle=step.turntable_rad,
-                    time_ns=time.time_ns(),
-                ),
                 lambda: self.hw.turntable.move_to(step.turntable_rad),
+                "turntable",
+                angle=step.turntable_rad,
             )
         levels = LedPattern(step.levels).to_metadata()
         self._command(
             job_id,
             step.step,
-            RobotCommand(
-                job_id=job_id,
-                step=step.step,
-                command="lights",
-                levels=levels,
-                time_ns=time.time_ns(),
-            ),
             lambda: _done(self.hw.lights.set_levels(step.levels)),
+            "lights",
+            levels=levels,
         )
         self._move(job_id, step.step, step.q)
         self._emit(
@@ -288,14 +280,9 @@ class Executor:
         self._command(
             job_id,
             step.step,
-            RobotCommand(
-                job_id=job_id,
-                step=step.step,
-                command="setup",
-                setup=step.setup_name,
-                time_ns=time.time_ns(),
-            ),
             lambda: self.hw.fixture.place(step.setup),
+            "setup",
+            setup=step.setup_name,
         )
 
     def _move(self, job_id: str, step: int, target: FloatArray) -> None:
@@ -304,23 +291,30 @@ class Executor:
         self._command(
             job_id,
             step,
-            RobotCommand(
-                job_id=job_id,
-                step=step,
-                command="moveJ",
-                q=tuple(q),
-                speed=self._speed,
-                acceleration=self._acceleration,
-                time_ns=time.time_ns(),
-            ),
             lambda: self.hw.robot.moveJ(q, self._speed, self._acceleration),
+            "moveJ",
+            q=tuple(q),
+            speed=self._speed,
+            acceleration=self._acceleration,
         )
 
     def _command(
-        self, job_id: str, step: int, command: RobotCommand, act: Callable[[], bool]
+        self,
+        job_id: str,
+        step: int,
+        act: Callable[[], bool],
+        command: CommandName,
+        **fields: Any,
     ) -> None:
-        """Announce a command, carry it out (again after a pause), announce its outcome."""
-        self._emit(command)
+        """Announce a command, carry it out (again after a pause), announce its outcome.
+
+        ``fields`` are the command's arguments as `RobotCommand` records them.
+        """
+        self._emit(
+            RobotCommand(
+                job_id=job_id, step=step, command=command, time_ns=time.time_ns(), **fields
+            )
+        )
         while True:
             self._resume.wait()  # paused: (re)start the move once resumed
             if self._cancelled.is_set():  # a cancel also wakes a pause: never move on it
@@ -331,7 +325,7 @@ class Executor:
                 RobotAck(
                     job_id=job_id,
                     step=step,
-                    command=command.command,
+                    command=command,
                     ok=bool(arrived),
                     duration_s=time.monotonic() - start,
                     q=tuple(self.hw.robot.getActualQ()),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -80,7 +81,7 @@ class _Clock:
         self.speedup = speedup
         self._stop = threading.Event()
 
-    def run(self, duration_s: float, advance: object) -> bool:
+    def run(self, duration_s: float, advance: Callable[[float], None]) -> bool:
         """Call ``advance(t)`` over simulated time 0 → duration; False if stopped before the end.
 
         A stop that came before the move stops it at once (the executor retries after a pause),
@@ -91,23 +92,23 @@ class _Clock:
         finally:
             self._stop.clear()
 
-    def _run(self, duration_s: float, advance: object) -> bool:
+    def _run(self, duration_s: float, advance: Callable[[float], None]) -> bool:
         if self._stop.is_set():
-            advance(0.0)  # type: ignore[operator]
+            advance(0.0)
             return False
         if math.isinf(self.speedup):
-            advance(duration_s)  # type: ignore[operator]
+            advance(duration_s)
             return True
         start = time.monotonic()
         while True:
             t = (time.monotonic() - start) * self.speedup
             if self._stop.is_set():
-                advance(min(t, duration_s))  # type: ignore[operator]
+                advance(min(t, duration_s))
                 return False
             if t >= duration_s:
-                advance(duration_s)  # type: ignore[operator]
+                advance(duration_s)
                 return True
-            advance(t)  # type: ignore[operator]
+            advance(t)
             self._stop.wait(_TICK_S)
 
     def stop(self) -> None:

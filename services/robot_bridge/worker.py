@@ -11,7 +11,6 @@ stops the arm mid-trajectory; ``robot/<cell>/stop`` pauses the cell mid-trajecto
 
 from __future__ import annotations
 
-import base64
 import json
 import logging
 import time
@@ -60,6 +59,7 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
     from services.robot_bridge.execution import Executor, Hardware
     from services.robot_bridge.journal import Journal
     from services.robot_bridge.run import execute_job, make_hardware
+    from vantage.scene import SceneCapture, capture_messages
 
     hardware: Hardware = make_hardware(HOME_Q, speedup=config.speedup)
     journal = Journal(config.state_dir)
@@ -72,15 +72,10 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
         bus.put(keys.robot(config.cell, channel), message.model_dump_json().encode())
 
     def emit_image(capture: CaptureRecord, png: bytes) -> None:
-        stamp = {"sec": capture.time_ns // 10**9, "nsec": capture.time_ns % 10**9}
-        image = {
-            "timestamp": stamp,
-            "frame_id": "camera",
-            "data": base64.b64encode(png).decode(),
-            "format": "png",
-        }
+        shot = SceneCapture(capture.time_ns, capture.position, capture.direction, capture.up, png)
+        image, pose = (message for _, message in capture_messages(shot))
         bus.put(keys.robot(config.cell, "image"), json.dumps(image).encode())
-        bus.put(keys.robot(config.cell, "tf"), json.dumps(_camera_tf(capture, stamp)).encode())
+        bus.put(keys.robot(config.cell, "tf"), json.dumps(pose).encode())
         _event(capture.job_id, "captured", done=capture.step + 1, detail=capture.image)
 
     def _event(job_id: str, kind: str, **fields: Any) -> None:
@@ -138,17 +133,3 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
             unsubscribe()
 
     return compute
-
-
-def _camera_tf(capture: CaptureRecord, stamp: dict[str, int]) -> dict[str, Any]:
-    """`foxglove.FrameTransform` part → camera optical frame at a capture."""
-    from vantage.scene import optical_quaternion
-
-    x, y, z, w = optical_quaternion(capture.direction, capture.up)
-    return {
-        "timestamp": stamp,
-        "parent_frame_id": "part",
-        "child_frame_id": "camera",
-        "translation": dict(zip("xyz", capture.position, strict=True)),
-        "rotation": {"x": x, "y": y, "z": z, "w": w},
-    }
