@@ -59,7 +59,14 @@ class _Extended(_Model):
 class PlanSettings(_Extended):
     """Everything besides the part and camera that determines a plan."""
 
-    _added = ("method", "footprint", "ilp_seconds", "presegment", "planar_restarts")
+    _added = (
+        "method",
+        "footprint",
+        "ilp_seconds",
+        "presegment",
+        "planar_restarts",
+        "cover_region_mm2",
+    )
 
     seed: int = 0
     #: Stage-2 search for K: exponential, Bayesian optimisation, or chosen per patch.
@@ -83,6 +90,9 @@ class PlanSettings(_Extended):
     footprint: FootprintShape = "circle"
     #: Cover method: seconds the ILP polish (HiGHS) may spend; 0 skips it.
     ilp_seconds: Annotated[float, Field(ge=0)] = 0.0
+    #: Cover method: surface area (mm²) per region shard. Smaller shards spread a part over
+    #: more cluster workers; each boundary between them costs a few views.
+    cover_region_mm2: Annotated[float, Field(gt=0)] = 4000.0
     #: Stage-1 pre-segmentation: ``none`` runs K-means over the whole part (the paper's
     #: method); ``region_growing`` first grows smooth faces over normals and curvature and runs
     #: stage 1 within each (the paper's future work), so no patch straddles an edge.

@@ -48,7 +48,7 @@ INLINE_BLOB_BYTES = 256 * 1024
 #: Largest message a service accepts (mesh files travel inline in a submit, base64).
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 
-Stage = Literal["sample", "planar", "fov", "finish", "execute"]
+Stage = Literal["sample", "planar", "fov", "cover", "finish", "execute"]
 
 
 class Message(BaseModel):

@@ -14,7 +14,7 @@ LOCAL = Path(__file__).parents[1] / "deploy" / "local.toml"
 def test_local_toml_gives_the_documented_group() -> None:
     spec = GroupSpec.from_toml(LOCAL)
     assert (spec.port, spec.namespace, spec.segmenters, spec.viewpoints) == (7447, "default", 2, 1)
-    assert (spec.lease_ttl_s, spec.heartbeat_s, spec.max_attempts) == (5, 1, 3)
+    assert (spec.lease_ttl_s, spec.heartbeat_s, spec.max_attempts) == (30, 1, 3)
     assert spec.data_dir == Path(".vantage/queue")
     group = LocalCluster(GroupSpec.from_toml(LOCAL, segmenters=3, port=9000))
     assert sorted(group.children) == [

@@ -81,6 +81,13 @@ def _add_plan_options(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="with --method cover: time limit of the ILP polish (default: 0, skipped)",
     )
+    parser.add_argument(
+        "--region-mm2",
+        type=float,
+        default=4000.0,
+        help="with --method cover: surface area per region shard, which cluster workers plan "
+        "side by side; each shard boundary costs a few views (default: 4000)",
+    )
 
 
 def plan_settings(args: argparse.Namespace) -> PlanSettings:
@@ -98,6 +105,7 @@ def plan_settings(args: argparse.Namespace) -> PlanSettings:
         method=args.method,
         footprint=args.footprint,
         ilp_seconds=args.ilp_seconds,
+        cover_region_mm2=args.region_mm2,
     )
 
 
@@ -228,7 +236,7 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     disp = sub.add_parser("dispatcher", help="run the job queue")
     _add_bus_options(disp)
     disp.add_argument("--data-dir", type=Path, default=Path(".vantage/queue"))
-    disp.add_argument("--lease-ttl-s", type=float, default=5.0)
+    disp.add_argument("--lease-ttl-s", type=float, default=30.0)
     disp.add_argument("--max-attempts", type=int, default=3)
     disp.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
 
@@ -503,22 +511,10 @@ def _plan(args: argparse.Namespace) -> int:
         from vantage.scene import export_scene
 
         export_scene(run, mesh, args.scene)
+    from vantage.commands import summary_line
+
     m = run.plan.metrics
-    if settings.method == "cover":
-        print(
-            f"{source.name}: {m.viewpoints} viewpoints ({settings.footprint}) from "
-            f"{m.candidates} candidates, verified coverage {m.coverage:.2%} "
-            f"({m.uncovered_mm2:.1f} mm² uncovered: {m.blind_mm2:.1f} mm² blind, "
-            f"{m.unplanned_mm2:.1f} mm² left out), planned in {run.planning_seconds:.2f} s"
-        )
-        print(f"wrote {args.out} and {timing_path}" + (f" and {args.plot}" if args.plot else ""))
-        return 0
-    print(
-        f"{source.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
-        f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
-        f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}, "
-        f"planned in {run.planning_seconds:.2f} s"
-    )
+    print(summary_line(run.plan, run.planning_seconds))
     if m.occluded_viewpoints:
         print(
             f"warning: {len(m.occluded_viewpoints)} viewpoints stay partly occluded: "

@@ -40,7 +40,7 @@ class GroupSpec:
     data_dir: Path = Path(".vantage/queue")
     segmenters: int = 2
     viewpoints: int = 1
-    lease_ttl_s: float = 5.0
+    lease_ttl_s: float = 30.0
     max_attempts: int = 3
     #: Every process records its bus traffic to MCAP files here (None: no audit trail).
     audit_dir: Path | None = None

@@ -380,13 +380,28 @@ def write_plan(
             from vantage.scene import export_scene
 
             export_scene(run, mesh, scene, job_id=job_id, captures=captures)
-    m = plan.metrics
-    print(
-        f"{plan.part.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
-        f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
-        f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}"
-    )
+    print(summary_line(plan))
     print(f"wrote {out}" + "".join(f" and {p}" for p in (plot, scene) if p))
+
+
+def summary_line(plan: Plan, seconds: float | None = None) -> str:
+    """The line a person reads after planning: viewpoints, verified coverage, and the method's
+    own figures (CV and PE for the paper's, candidates and blind area for the cover method)."""
+    m = plan.metrics
+    if plan.settings.method == "cover":
+        text = (
+            f"{plan.part.name}: {m.viewpoints} viewpoints ({plan.settings.footprint}) from "
+            f"{m.candidates} candidates, verified coverage {m.coverage:.2%} "
+            f"({m.uncovered_mm2:.1f} mm² uncovered: {m.blind_mm2:.1f} mm² blind, "
+            f"{m.unplanned_mm2:.1f} mm² left out)"
+        )
+    else:
+        text = (
+            f"{plan.part.name}: {m.viewpoints} viewpoints, {m.planar_patches} planar patches, "
+            f"verified coverage {m.coverage:.2%} ({m.uncovered_mm2:.1f} mm² uncovered), "
+            f"CV {m.constraint_violation:.4f}, PE {m.packing_efficiency:.3f}"
+        )
+    return text if seconds is None else f"{text}, planned in {seconds:.2f} s"
 
 
 def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:

@@ -5,8 +5,9 @@ occlusion → regions and order → verified coverage.
 Each stage is a pure function of its inputs and a seed derived from the job seed.
 
 With ``settings.method == "cover"`` the middle stages are replaced by one, `cover_stage`:
-coverage-driven selection from candidate viewpoints (`services.viewpoint.coverage_plan`), then the
-same regions, order and verified coverage (`finish_cover`). It runs in process only.
+coverage-driven selection from candidate viewpoints (`services.viewpoint.coverage_plan`), one
+shard per region (`cover_shard_stage`) joined by `cover_merge_stage`, then the same regions,
+order and verified coverage (`finish_cover`).
 """
 
 from __future__ import annotations
@@ -36,7 +37,15 @@ from common.seeding import derive_seed
 from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
 from services.segmenter.grow import grow_regions
 from services.segmenter.planar import PlanarSegmentation, segment_planar, segment_planar_regions
-from services.viewpoint.coverage_plan import CoverPlan, CoverSettings, blind_mask, plan_by_cover
+from services.viewpoint.coverage_plan import (
+    CoverPlan,
+    CoverSettings,
+    RegionCover,
+    blind_mask,
+    merge_regions,
+    plan_region,
+    region_labels,
+)
 from services.viewpoint.occlusion import OcclusionSettings, PlacedView, place_views
 from services.viewpoint.placement import up_vectors
 from services.viewpoint.regions import Regions, assign_regions, traversal_order
@@ -46,7 +55,11 @@ __all__ = [
     "STAGES",
     "Finished",
     "PlanRun",
+    "cover_check_sample",
+    "cover_merge_stage",
+    "cover_region_count",
     "cover_sample_stage",
+    "cover_shard_stage",
     "cover_stage",
     "finish_cover",
     "finish_stage",
@@ -281,6 +294,72 @@ def cover_settings(settings: PlanSettings) -> CoverSettings:
         max_incidence_rad=math.radians(settings.max_incidence_deg),
         footprint=settings.footprint,
         ilp_seconds=settings.ilp_seconds,
+        region_area_m2=settings.cover_region_mm2 * 1e-6,
+    )
+
+
+def cover_region_count(mesh: InspectionMesh, settings: PlanSettings) -> int:
+    """Region shards of the cover method for this part: about one per `region_area_m2`."""
+    return max(1, round(mesh.area_m2 / cover_settings(settings).region_area_m2))
+
+
+def cover_check_sample(mesh: InspectionMesh, settings: PlanSettings) -> SurfaceSample:
+    """The cover method's repair sample: uniform at the verification density, seeded apart
+    from the verifier's, so the verified coverage stays an independent measurement."""
+    return uniform_sample(
+        mesh, settings.verify_points_per_mm2 * 1e6, seed=derive_seed(settings.seed, _CHECK)
+    )
+
+
+def cover_shard_stage(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    sample: SurfaceSample,
+    region: int,
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> RegionCover:
+    """Stage "cover", one shard: the views of region ``region`` (candidates, coverage matrix,
+    set cover and repair; `services.viewpoint.coverage_plan.plan_region`)."""
+    check = cover_check_sample(mesh, settings)
+    seed = derive_seed(settings.seed, _ANCHORS)
+    labels, check_labels = region_labels(
+        sample.points, check.points, cover_region_count(mesh, settings), seed=seed
+    )
+    mine = check_labels == region
+    return plan_region(
+        sample.points,
+        sample.normals,
+        labels,
+        region,
+        check.points[mine],
+        check.normals[mine],
+        camera,
+        caster,
+        cover_settings(settings),
+        seed=seed,
+    )
+
+
+def cover_merge_stage(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    sample: SurfaceSample,
+    covers: list[RegionCover],
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> CoverPlan:
+    """The regions' views joined, the doubles along their boundaries pruned."""
+    check = cover_check_sample(mesh, settings)
+    return merge_regions(
+        sample.points,
+        sample.normals,
+        check.points,
+        check.normals,
+        covers,
+        camera,
+        caster,
+        cover_settings(settings),
     )
 
 
@@ -291,25 +370,13 @@ def cover_stage(
     camera: CameraModel,
     settings: PlanSettings,
 ) -> CoverPlan:
-    """Stage "cover": candidates, coverage matrix, set cover and repair over the whole part.
-
-    The repair checks a uniform sample at the verification density seeded apart from the
-    verifier's, so the verified coverage stays an independent measurement. To shard it by
-    region, see `services.viewpoint.coverage_plan`.
-    """
-    check = uniform_sample(
-        mesh, settings.verify_points_per_mm2 * 1e6, seed=derive_seed(settings.seed, _CHECK)
-    )
-    return plan_by_cover(
-        sample.points,
-        sample.normals,
-        check.points,
-        check.normals,
-        camera,
-        caster,
-        cover_settings(settings),
-        seed=derive_seed(settings.seed, _ANCHORS),
-    )
+    """Stage "cover" in process: every region shard in turn (their compiled kernels use every
+    core), then the merge; the cluster runs the same shards as tasks on many workers."""
+    covers = [
+        cover_shard_stage(mesh, caster, sample, region, camera, settings)
+        for region in range(cover_region_count(mesh, settings))
+    ]
+    return cover_merge_stage(mesh, caster, sample, covers, camera, settings)
 
 
 @dataclass

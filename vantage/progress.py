@@ -27,9 +27,12 @@ def stage_progress(label: str, *, enabled: bool = True) -> Iterator[Progress]:
         console=Console(stderr=True),
         transient=False,
     ) as bar:
+        # the paper method's stages in order; another method's stages join as they start
         tasks = {s: bar.add_task(s, total=1, visible=False) for s in STAGES}
 
         def update(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
             bar.update(tasks[stage], completed=done, total=total, visible=True)
 
         yield update

@@ -211,14 +211,20 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
     out = run_task("sample", 0, inputs, blobs.__getitem__)
     check(f"{job_id}:sample:0", out.blobs)
     inputs["sample"] = put(out.blobs["sample"])
-    out = run_task("planar", 0, inputs, blobs.__getitem__)
-    check(f"{job_id}:planar:0", out.blobs)
-    inputs["planar"] = put(out.blobs["planar"])
-    for shard in range(int(out.facts["patches"])):
-        fov = run_task("fov", shard, inputs, blobs.__getitem__)
-        check(f"{job_id}:fov:{shard}", fov.blobs)
-        inputs[f"patch-{shard}"] = put(fov.blobs["patch"])
-        inputs[f"views-{shard}"] = put(fov.blobs["views"])
+    if "regions" in out.facts:  # the cover method: one shard per region
+        for shard in range(int(out.facts["regions"])):
+            cover = run_task("cover", shard, inputs, blobs.__getitem__)
+            check(f"{job_id}:cover:{shard}", cover.blobs)
+            inputs[f"region-{shard}"] = put(cover.blobs["region"])
+    else:
+        out = run_task("planar", 0, inputs, blobs.__getitem__)
+        check(f"{job_id}:planar:0", out.blobs)
+        inputs["planar"] = put(out.blobs["planar"])
+        for shard in range(int(out.facts["patches"])):
+            fov = run_task("fov", shard, inputs, blobs.__getitem__)
+            check(f"{job_id}:fov:{shard}", fov.blobs)
+            inputs[f"patch-{shard}"] = put(fov.blobs["patch"])
+            inputs[f"views-{shard}"] = put(fov.blobs["views"])
     out = run_task("finish", 0, inputs, blobs.__getitem__)
     check(f"{job_id}:finish:0", out.blobs)
     plan = out.blobs["plan"]

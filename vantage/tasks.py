@@ -2,9 +2,11 @@
 
 The job is the pipeline of `vantage.pipeline` cut at its stage boundaries: ``sample`` →
 ``planar`` → one ``fov`` shard per planar patch (its FOV segments and their clear viewpoints) →
-``finish`` (regions, order, verified coverage). Inputs and outputs are content-addressed
-blobs; this module turns them into the stage functions' arguments and back, so worker and
-in-process planner run the same code on the same values.
+``finish`` (regions, order, verified coverage). The cover method runs ``sample`` → one
+``cover`` shard per region (its views) → ``finish`` (the regions joined, then the same).
+Inputs and outputs are content-addressed blobs; this module turns them into the stage
+functions' arguments and back, so worker and in-process planner run the same code on the same
+values.
 """
 
 from __future__ import annotations
@@ -23,10 +25,23 @@ from common.raycast import RayCaster
 from common.sampling import SurfaceSample
 from services.segmenter.fov import PatchSegmentation
 from services.segmenter.planar import PlanarSegmentation
+from services.viewpoint.coverage_plan import RegionCover
 from services.viewpoint.occlusion import PlacedView
 from vantage import __version__
 from vantage.parts import PartSource, load_source
-from vantage.pipeline import finish_stage, fov_stage, planar_stage, sample_stage, views_stage
+from vantage.pipeline import (
+    Finished,
+    cover_merge_stage,
+    cover_region_count,
+    cover_sample_stage,
+    cover_shard_stage,
+    finish_cover,
+    finish_stage,
+    fov_stage,
+    planar_stage,
+    sample_stage,
+    views_stage,
+)
 
 __all__ = ["TaskOutput", "run_task"]
 
@@ -53,9 +68,20 @@ def run_task(
     source = PartSource(request.part_name, request.file_name, fetch(blobs["mesh"]), request.units)
     cam, settings = request.camera, request.settings
     if stage == "sample":
-        sample = sample_stage(load_source(source, repair=request.repair), cam, settings)
+        mesh = load_source(source, repair=request.repair)
+        if settings.method == "cover":
+            sample = cover_sample_stage(mesh, settings)
+            facts = {"points": len(sample), "regions": cover_region_count(mesh, settings)}
+            return TaskOutput({"sample": _pack_sample(sample)}, facts)
+        sample = sample_stage(mesh, cam, settings)
         return TaskOutput({"sample": _pack_sample(sample)}, {"points": len(sample)})
     sample = _unpack_sample(fetch(blobs["sample"]))
+    if stage == "cover":
+        mesh, caster = _mesh_and_caster(source, request.repair)
+        region = cover_shard_stage(mesh, caster, sample, shard, cam, settings)
+        return TaskOutput({"region": _pack_region(region)}, {"viewpoints": len(region.anchors)})
+    if stage == "finish" and settings.method == "cover":
+        return _finish_cover(request, source, sample, blobs, fetch)
     if stage == "planar":
         planar = planar_stage(sample, cam, settings)
         return TaskOutput({"planar": _pack_planar(planar)}, {"patches": planar.k})
@@ -83,17 +109,77 @@ def run_task(
             settings,
             software=f"vantage {__version__}",
         )
-        plan = finished.plan
-        return TaskOutput(
-            {"plan": plan.to_json().encode()},
-            {
-                "viewpoints": plan.metrics.viewpoints,
-                "coverage": plan.metrics.coverage,
-                **({"execute": True} if request.execute is not None else {}),
-            },
-            detail=(finished, sample, planar.labels, mesh),
-        )
+        return _finished(request, finished, sample, planar.labels, mesh)
     raise ValueError(f"unknown stage {stage!r}")
+
+
+def _finish_cover(
+    request: JobRequest,
+    source: PartSource,
+    sample: SurfaceSample,
+    blobs: dict[str, str],
+    fetch: Callable[[str], bytes],
+) -> TaskOutput:
+    """The cover method's finish: the regions' views joined, then regions, order, coverage."""
+    regions = sum(1 for name in blobs if name.startswith("region-"))
+    covers = [_unpack_region(fetch(blobs[f"region-{i}"])) for i in range(regions)]
+    mesh, caster = _mesh_and_caster(source, request.repair)
+    cam, settings = request.camera, request.settings
+    cover = cover_merge_stage(mesh, caster, sample, covers, cam, settings)
+    finished = finish_cover(
+        mesh, caster, sample, cover, cam, settings, software=f"vantage {__version__}"
+    )
+    return _finished(request, finished, sample, np.zeros(len(sample), np.int64), mesh)
+
+
+def _finished(
+    request: JobRequest,
+    finished: Finished,
+    sample: SurfaceSample,
+    patch_labels: np.ndarray,
+    mesh: InspectionMesh,
+) -> TaskOutput:
+    """The finish task's output: the plan, the facts the dispatcher needs, the scene's arrays."""
+    plan = finished.plan
+    return TaskOutput(
+        {"plan": plan.to_json().encode()},
+        {
+            "viewpoints": plan.metrics.viewpoints,
+            "coverage": plan.metrics.coverage,
+            **({"execute": True} if request.execute is not None else {}),
+        },
+        detail=(finished, sample, patch_labels, mesh),
+    )
+
+
+def _pack_region(region: RegionCover) -> bytes:
+    return pack_arrays(
+        {
+            "positions": region.positions,
+            "directions": region.directions,
+            "ups": region.ups,
+            "tilt_rad": region.tilt_rad,
+            "anchors": region.anchors,
+            "shift_m": region.shift_m,
+            "uncoverable": region.uncoverable,
+        },
+        {"candidates": region.candidates, "counts": region.counts},
+    )
+
+
+def _unpack_region(data: bytes) -> RegionCover:
+    a, meta = unpack_arrays(data)
+    return RegionCover(
+        positions=a["positions"],
+        directions=a["directions"],
+        ups=a["ups"],
+        tilt_rad=a["tilt_rad"],
+        anchors=a["anchors"],
+        shift_m=a["shift_m"],
+        uncoverable=a["uncoverable"],
+        candidates=int(meta["candidates"]),  # type: ignore[call-overload]
+        counts=dict(meta["counts"]),  # type: ignore[call-overload]
+    )
 
 
 def _pack_sample(sample: SurfaceSample) -> bytes:

@@ -1,7 +1,8 @@
 """The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
 
 sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish
-[→ execute, when the job asks for its plan to be driven on the cell].
+[→ execute, when the job asks for its plan to be driven on the cell]. With the cover method:
+sample → cover × (one shard per region) → finish [→ execute].
 It mirrors the stage order of `vantage.pipeline.plan_part`; the task inputs are blob hashes,
 under the names the stage functions of `vantage.tasks.run_task` read.
 """
@@ -48,10 +49,21 @@ def after(
     """What follows the completion of task (``stage``, ``shard``).
 
     ``done`` maps every done task of the job (this one included) to its outputs and facts, so
-    the join after the fov shards can tell when the last one is in.
+    the joins after the fov and cover shards can tell when the last one is in.
     """
     if stage == "sample":
-        return Step([("planar", 0, {**inputs, "sample": outputs["sample"]})])
+        base = {**inputs, "sample": outputs["sample"]}
+        if "regions" in facts:  # the cover method: one shard per region
+            return Step([("cover", r, dict(base)) for r in range(int(facts["regions"]))])
+        return Step([("planar", 0, base)])
+    if stage == "cover":
+        regions = int(done[("sample", 0)].facts["regions"])
+        shards = sorted(s for st, s in done if st == "cover")
+        if len(shards) < regions:
+            return Step()  # the join waits for the last shard
+        joined = dict(inputs)
+        joined.update({f"region-{s}": done[("cover", s)].outputs["region"] for s in shards})
+        return Step([("finish", 0, joined)])
     if stage == "planar":
         base = {**inputs, "planar": outputs["planar"]}
         return Step([("fov", p, dict(base)) for p in range(int(facts["patches"]))])

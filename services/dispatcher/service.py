@@ -59,8 +59,10 @@ class DispatcherConfig:
 
     bus: BusConfig
     data_dir: Path
-    #: A lease lapses this long after the last heartbeat (s).
-    lease_ttl_s: float = 5.0
+    #: A lease lapses this long after the last heartbeat (s): longer than any stretch a C
+    #: extension holds a worker's GIL (its heartbeat thread waits meanwhile). A dead worker is
+    #: caught sooner, by its liveliness token.
+    lease_ttl_s: float = 30.0
     #: How often leases are checked for expiry and long polls for their deadline (s).
     tick_s: float = 0.05
     policy: RetryPolicy = field(default_factory=RetryPolicy)
@@ -165,15 +167,6 @@ class Dispatcher:
     # -- handlers ----------------------------------------------------------------------------
 
     def _submit(self, request: SubmitRequest) -> Message:
-        if request.settings.method != "paper":
-            raise WireError(
-                ErrorReply(
-                    error="refused",
-                    message=f"method {request.settings.method!r} runs in process only: use "
-                    f"`vantage plan --method {request.settings.method}`; the cluster runs the "
-                    f"paper method",
-                )
-            )
         try:
             blobs = job_request_blobs(request)
         except ValueError as exc:

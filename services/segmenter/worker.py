@@ -1,4 +1,5 @@
-"""The segmenter worker: runs the sample, planar and fov (per-patch shard) tasks of jobs."""
+"""The segmenter worker: runs the sample, planar and fov (per-patch shard) tasks of jobs, and
+the cover method's per-region shards."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from common.worker import TaskResult, WorkerConfig, run_worker
 
 __all__ = ["STAGES", "main"]
 
-STAGES = ("sample", "planar", "fov")
+STAGES = ("sample", "planar", "fov", "cover")
 
 
 def main(config: WorkerConfig) -> int:

@@ -32,11 +32,14 @@ __all__ = [
     "CandidateSettings",
     "Candidates",
     "Poses",
+    "along",
     "anchor_points",
     "candidate_views",
     "coverage_matrix",
+    "mean_normals",
     "normal_spread",
     "poses_at",
+    "refocus",
 ]
 
 #: Distance (m) a reverse ray starts off its surface point, so it does not hit its own face.
@@ -48,7 +51,7 @@ class CandidateSettings:
     """Knobs of candidate generation."""
 
     #: Spacing (m) of the anchors on the surface: about one anchor per spacing².
-    anchor_spacing_m: float = 1.0e-3
+    anchor_spacing_m: float = 1.4e-3
     #: Tilts (deg) of the tilted variants from the anchor's normal.
     tilts_deg: tuple[float, ...] = (25.0, 45.0)
     #: Directions of tilt around the normal, per tilt.
@@ -58,6 +61,9 @@ class CandidateSettings:
     #: An anchor gets tilted variants when normals within its reach spread more than this (deg),
     #: or when its normal view loses points to occlusion.
     spread_deg: float = 15.0
+    #: An anchor is also looked at along the mean normal around it when that bends from its
+    #: own normal by more than this (deg).
+    bend_deg: float = 3.0
     #: Rolls per pose with the square footprint, spread over 0–90° (the square's symmetry).
     rolls: int = 2
 
@@ -70,6 +76,8 @@ class Poses:
     directions: Vectors  # (p, 3), unit, camera toward part
     anchors: np.ndarray  # (p,) int64, planning-sample index of each pose's focal point
     tilt_rad: np.ndarray  # (p,) float, angle from the anchor's normal
+    #: (p,) float, metres: how far beyond the anchor, along the axis, the focal plane lies.
+    shift_m: np.ndarray
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -81,6 +89,17 @@ class Poses:
             np.vstack([self.directions, other.directions]),
             np.concatenate([self.anchors, other.anchors]),
             np.concatenate([self.tilt_rad, other.tilt_rad]),
+            np.concatenate([self.shift_m, other.shift_m]),
+        )
+
+    def take(self, idx: np.ndarray) -> Poses:
+        """The poses ``idx``, in that order."""
+        return Poses(
+            self.positions[idx],
+            self.directions[idx],
+            self.anchors[idx],
+            self.tilt_rad[idx],
+            self.shift_m[idx],
         )
 
 
@@ -138,7 +157,7 @@ def poses_at(
     ``tilts_rad`` toward ``azimuths`` directions around it."""
     p, n = points[anchors], normals[anchors]
     if not tilts_rad:
-        return Poses(p + n * camera.standoff_m, -n, anchors.astype(np.int64), np.zeros(len(p)))
+        return along(points, normals, anchors, n, camera)
     e1, e2 = _tangent_frames(n)
     views, tilts, owners = [], [], []
     for tilt in tilts_rad:
@@ -151,7 +170,82 @@ def poses_at(
     out = np.vstack(views)
     anchor_ids = np.concatenate(owners).astype(np.int64)
     return Poses(
-        points[anchor_ids] + out * camera.standoff_m, -out, anchor_ids, np.concatenate(tilts)
+        points[anchor_ids] + out * camera.standoff_m,
+        -out,
+        anchor_ids,
+        np.concatenate(tilts),
+        np.zeros(len(anchor_ids)),
+    )
+
+
+def along(
+    points: Points, normals: Vectors, anchors: np.ndarray, views: Vectors, camera: CameraModel
+) -> Poses:
+    """Poses looking at each anchor from ``views`` (unit, anchor toward camera), one stand-off
+    away."""
+    cos = np.clip(np.einsum("ij,ij->i", views, normals[anchors]), -1.0, 1.0)
+    return Poses(
+        points[anchors] + views * camera.standoff_m,
+        -views,
+        anchors.astype(np.int64),
+        np.arccos(cos),
+        np.zeros(len(anchors)),
+    )
+
+
+def mean_normals(points: Points, normals: Vectors, anchors: np.ndarray, radius_m: float) -> Vectors:
+    """The unit mean of the normals within ``radius_m`` of each anchor: along an edge or over a
+    bend, the bisector a view seeing both sides wants."""
+    pairs = _reach_pairs(points, points[anchors], radius_m)
+    owner, near = _expand(pairs, np.arange(len(anchors)))
+    total = np.zeros((len(anchors), 3))
+    np.add.at(total, owner, normals[near])
+    length = np.linalg.norm(total, axis=1)
+    flat = length < 1e-9  # opposite faces cancel (a thin wall): keep the anchor's own normal
+    total[flat], length[flat] = normals[anchors[flat]], 1.0
+    return total / length[:, None]
+
+
+def refocus(
+    poses: Poses,
+    sites: Points,
+    points: Points,
+    normals: Vectors,
+    camera: CameraModel,
+    *,
+    max_incidence_rad: float,
+    radius_m: float,
+    dof_margin_m: float = 0.0,
+) -> Poses:
+    """The poses moved along their axes so their DOF band holds the most footprint points
+    (`services.viewpoint.view_pairs.best_focus`); the focal plane stays within half a band of
+    the anchor, so the anchor stays in focus."""
+    from services.viewpoint.view_pairs import best_focus
+
+    half_band = camera.dof_m / 2 - dof_margin_m
+    sites_used = np.unique(poses.anchors)
+    reach = math.hypot(radius_m * (1 + 2 * half_band / camera.standoff_m), 2 * half_band)
+    pairs = _reach_pairs(points, sites[sites_used], reach * (1 + 1e-9))
+    shift = best_focus(
+        pairs.indptr,
+        pairs.points,
+        np.searchsorted(sites_used, poses.anchors),
+        poses.positions,
+        poses.directions,
+        points,
+        normals,
+        standoff_m=camera.standoff_m,
+        half_band_m=half_band,
+        max_incidence_rad=max_incidence_rad,
+        radius_m=radius_m,
+        max_shift_m=half_band,
+    )
+    return Poses(
+        poses.positions + poses.directions * shift[:, None],
+        poses.directions,
+        poses.anchors,
+        poses.tilt_rad,
+        poses.shift_m + shift,
     )
 
 
@@ -191,17 +285,9 @@ class _Pairs:
 
 def _reach_pairs(points: Points, centres: Points, reach_m: float) -> _Pairs:
     """Points within ``reach_m`` of each centre, as CSR over the centres."""
-    from scipy.spatial import cKDTree
+    from services.viewpoint.view_pairs import radius_pairs
 
-    near = cKDTree(centres).sparse_distance_matrix(
-        cKDTree(points), reach_m, output_type="ndarray"
-    )  # every (centre, point) pair within reach, found in C
-    rows = near["i"].astype(np.int64)
-    # by centre, then point: one int64 key (pairs are distinct, so any sort gives this order)
-    order = np.argsort(rows * len(points) + near["j"])
-    counts = np.bincount(rows, minlength=len(centres))
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    return _Pairs(indptr, near["j"][order].astype(np.int64))
+    return _Pairs(*radius_pairs(points, centres, reach_m))
 
 
 def _expand(pairs: _Pairs, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,30 +339,35 @@ def coverage_matrix(
     """
     from scipy.sparse import csc_matrix
 
+    from services.viewpoint.view_pairs import imaged_pairs
+
     poses = candidates.poses
     half_dof = camera.dof_m / 2
     radius = footprint_radius_m(camera, footprint)
-    reach = math.hypot(radius * (1 + half_dof / camera.standoff_m), half_dof) * (1 + 1e-9)
+    # the focal point lies within |shift| of the anchor, so its reach sphere within this one
+    shift = float(np.abs(poses.shift_m).max(initial=0.0))
+    reach = math.hypot(radius * (1 + half_dof / camera.standoff_m), half_dof) + shift
     sites_used = np.unique(poses.anchors)
-    pairs = _reach_pairs(points, sites[sites_used], reach)
-    # pose → its anchor's row among sites_used
-    pose_ids, point_ids = _expand(pairs, np.searchsorted(sites_used, poses.anchors))
-
-    # depth, DOF and incidence: independent of the roll, so once per pose
+    pairs = _reach_pairs(points, sites[sites_used], reach * (1 + 1e-9))
+    # depth, DOF, incidence and the circumscribed circle of the footprint (which bounds every
+    # roll's): independent of the roll, so once per pose
+    pose_ids, point_ids = imaged_pairs(
+        pairs.indptr,
+        pairs.points,
+        np.searchsorted(sites_used, poses.anchors),  # pose → its anchor's row among sites_used
+        poses.positions,
+        poses.directions,
+        points,
+        normals,
+        standoff_m=camera.standoff_m,
+        half_band_m=half_dof - dof_margin_m,
+        max_incidence_rad=max_incidence_rad,
+        radius_m=radius - fov_margin_m,
+    )
     rel = points[point_ids] - poses.positions[pose_ids]
     axis = poses.directions[pose_ids]
-    depth = np.einsum("ij,ij->i", rel, axis)
     dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-    keep = np.abs(depth - camera.standoff_m) <= half_dof - dof_margin_m
-    keep &= -np.einsum("ij,ij->i", rel, normals[point_ids]) >= dist * math.cos(max_incidence_rad)
-    # the circumscribed circle of the footprint bounds every roll's footprint
-    scale = depth / camera.standoff_m
-    radial_sq = dist**2 - depth**2
-    keep &= radial_sq <= ((radius - fov_margin_m) * scale) ** 2
-    pose_ids, point_ids, rel, axis, scale, dist = (
-        a[keep] for a in (pose_ids, point_ids, rel, axis, scale, dist)
-    )
-    radial_sq = radial_sq[keep]
+    scale = np.einsum("ij,ij->i", rel, axis) / camera.standoff_m
 
     # line of sight, one batch: from the point back toward the camera, blocked by any hit
     # nearer than the camera
@@ -286,7 +377,6 @@ def coverage_matrix(
     pose_ids, point_ids, rel, axis, scale = (
         a[seen] for a in (pose_ids, point_ids, rel, axis, scale)
     )
-    radial_sq = radial_sq[seen]
 
     n, c = len(points), len(candidates)
     if footprint == "circle":  # one candidate per pose, the same index

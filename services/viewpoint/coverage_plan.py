@@ -1,24 +1,24 @@
-"""Coverage-driven viewpoint planning (issue 6): candidates, coverage matrix, set cover, repair.
+"""Coverage-driven viewpoint planning (issue 6): candidates, coverage matrix, set cover, repair,
+sharded by region.
 
-1. Candidates look at anchors spread over the planning sample along their normals; anchors
-   where the surface bends within reach (edges, corners, fillets) or whose normal view is
-   partly blocked also get tilted variants.
+1. Candidates look at anchors spread over the planning sample: along their normals, along the
+   mean normal around them where the surface bends (edge and bend bisectors), and tilted where
+   the surface bends within reach or the normal view is partly blocked. Each is refocused so
+   its DOF band holds the most of its footprint.
 2. A sparse coverage matrix says which planning points each candidate images, with a margin:
    the footprint shrunk and the DOF band narrowed, so the space between planning points is
    imaged too.
-3. Set cover (`services.viewpoint.cover`): lazy greedy, pruning, two-for-one merges, a
-   row-weighting local search of fixed length, optional ILP.
+3. Set cover (`services.viewpoint.cover`): lazy greedy, pruning, a compiled row-weighting local
+   search of fixed length, optional ILP.
 4. Repair: an internal check sample (seeded apart from the verifier's) at the verification
    density is tested against the selection at the nominal limits; points it misses (all but
    ``repair_tolerance`` of the sample) are covered from the same candidates, and the selection
    is pruned and searched again.
 
-Sharding by region (not done in process yet): split the planning points into regions (e.g.
-K-means on position and normal, as the paper's viewpoint regions), give each shard its region's
-anchors and the points of its region grown by one reach (the boundary overlap), and run steps
-1–3 per shard on the shard's own points only. The union of the shards' selections covers
-everything; a global pass then prunes it over the full matrix restricted to the selected columns
-(cheap), merges pairs across shard boundaries, and runs the repair once.
+Steps 1-4 run per region (`plan_region`): the planning points split into compact regions, each
+covered by candidates anchored in it or within a footprint of it (`region_labels` splits them).
+`merge_regions` joins the regions' views and prunes the doubles along their boundaries.
+`vantage.pipeline` runs the regions on threads in process; the cluster runs each as a task.
 """
 
 from __future__ import annotations
@@ -28,26 +28,42 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import vstack
+from scipy.sparse import hstack, vstack
 
 from common.camera import CameraModel
+from common.clustering import kmeans_labels
 from common.coverage import footprint_radius_m
+from common.seeding import derive_seed
 from common.types import Footprint, Points, Vectors
 from services.viewpoint.candidates import (
     Candidates,
     CandidateSettings,
+    Poses,
+    along,
     anchor_points,
     candidate_views,
     coverage_matrix,
+    mean_normals,
     normal_spread,
     poses_at,
+    refocus,
 )
-from services.viewpoint.cover import greedy_cover, improve_cover, solve_cover, weighted_search
+from services.viewpoint.cover import greedy_cover, prune_redundant, solve_cover
 
 if TYPE_CHECKING:
+    from scipy.sparse import csc_matrix
+
     from common.raycast import RayCaster
 
-__all__ = ["CoverPlan", "CoverSettings", "blind_mask", "plan_by_cover"]
+__all__ = [
+    "CoverPlan",
+    "CoverSettings",
+    "RegionCover",
+    "blind_mask",
+    "merge_regions",
+    "plan_region",
+    "region_labels",
+]
 
 
 @dataclass(frozen=True)
@@ -62,13 +78,17 @@ class CoverSettings:
     dof_margin_m: float = 0.1e-3
     #: Planning margin on the incidence limit (rad).
     incidence_margin_rad: float = 0.01
-    #: Swaps of the row-weighting local search after greedy and merges (`weighted_search`).
-    search_steps: int = 3000
-    #: Swaps of the same search after each repair round: the few views a repair adds are
-    #: merged away early or not at all (on the bench parts, within 310 swaps).
-    repair_search_steps: int = 500
+    #: Swaps of the row-weighting local search after greedy and pruning (`weighted_search`).
+    #: On the bench parts 5000 swaps reach within 1-2 views of 20000, in a quarter the time.
+    search_steps: int = 5000
+    #: Swaps of the same search after each repair round, over the repaired rows.
+    repair_search_steps: int = 1000
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
+    #: Planning area (m²) per region shard: a part is split into about area / this regions.
+    #: Each boundary costs a few views (bracket: 64 in one region, 69 in two), so the default
+    #: keeps a part of the paper's size whole.
+    region_area_m2: float = 4.0e-3
     #: Rounds of the repair against the check sample.
     repair_rounds: int = 2
     #: Fraction of the check sample the repair may leave uncovered (isolated stragglers at
@@ -91,9 +111,57 @@ class CoverPlan:
     counts: dict[str, int]
 
 
-def plan_by_cover(
+@dataclass(frozen=True)
+class RegionCover:
+    """One region's selected views (a shard's answer): enough to rebuild them as candidates."""
+
+    positions: Points  # (k, 3), metres
+    directions: Vectors  # (k, 3), unit
+    ups: Vectors  # (k, 3), unit
+    tilt_rad: np.ndarray  # (k,)
+    anchors: np.ndarray  # (k,) int64, planning-sample index of each view's anchor
+    shift_m: np.ndarray  # (k,), focal plane beyond the anchor (m)
+    #: Planning points of the region no candidate images even at the nominal limits.
+    uncoverable: np.ndarray  # (u,) int64, planning-sample indices
+    candidates: int
+    counts: dict[str, int]
+
+    def views(self) -> Candidates:
+        """The selected views as candidates, one pose each."""
+        poses = Poses(self.positions, self.directions, self.anchors, self.tilt_rad, self.shift_m)
+        return Candidates(poses, self.ups, np.arange(len(self.anchors)))
+
+
+def region_labels(
+    points: Points, check_points: Points, count: int, *, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The region of each planning point and of each check point: ``count`` compact regions
+    (K-means on position), the shards of the cover method; a check point takes its nearest
+    planning point's."""
+    from scipy.spatial import cKDTree
+
+    labels = kmeans_labels(points, count, seed=seed)
+    return labels, labels[cKDTree(points).query(check_points)[1]]
+
+
+def _limits(settings: CoverSettings) -> tuple[dict, dict]:
+    """Keyword arguments of `coverage_matrix` for planning (with the margins) and at the
+    nominal limits."""
+    planning = {
+        "max_incidence_rad": settings.max_incidence_rad - settings.incidence_margin_rad,
+        "footprint": settings.footprint,
+        "fov_margin_m": settings.fov_margin_m,
+        "dof_margin_m": settings.dof_margin_m,
+    }
+    nominal = {"max_incidence_rad": settings.max_incidence_rad, "footprint": settings.footprint}
+    return planning, nominal
+
+
+def plan_region(
     points: Points,
     normals: Vectors,
+    labels: np.ndarray,
+    region: int,
     check_points: Points,
     check_normals: Vectors,
     camera: CameraModel,
@@ -101,69 +169,37 @@ def plan_by_cover(
     settings: CoverSettings,
     *,
     seed: int,
-) -> CoverPlan:
-    """Choose viewpoints that image every planning point (and every check point) in focus.
+) -> RegionCover:
+    """Views that image every planning point of region ``region`` and the check points given
+    (those of the region).
 
-    Parameters
-    ----------
-    points, normals : (n, 3) float, metres and unit
-        The planning sample (Poisson disk).
-    check_points, check_normals : (m, 3) float
-        The repair's check sample, at the verification density, seeded apart from the
-        verifier's sample.
-    caster : RayCaster
-        Over the part.
-    seed : int
-        Seeds the choice of anchors.
+    Candidates look at anchors in the region or within a footprint of it, so views across the
+    boundary compete too; the rows are the region's points only, so each shard covers its own
+    part and `merge_regions` removes the doubles along the boundaries. Pure: the same inputs
+    and seed give the same views on any worker.
     """
-    cs = settings.candidates
-    footprint = settings.footprint
-    planning = {
-        "max_incidence_rad": settings.max_incidence_rad - settings.incidence_margin_rad,
-        "footprint": footprint,
-        "fov_margin_m": settings.fov_margin_m,
-        "dof_margin_m": settings.dof_margin_m,
-    }
-    anchors = anchor_points(points, cs.anchor_spacing_m, seed=seed)
+    from scipy.spatial import cKDTree
 
-    # 1. along the normals; then tilted variants where the surface bends or the view is blocked
-    normal = poses_at(points, normals, anchors, camera)
-    cand = candidate_views(normal, footprint, cs.rolls)
-    matrix = coverage_matrix(cand, points, points, normals, camera, caster, **planning)
-    reach = footprint_radius_m(camera, footprint)
-    spread = normal_spread(points, normals, anchors, reach)
-    per_pose = np.asarray(matrix.getnnz(axis=0)).reshape(len(normal), -1).max(axis=1)
-    typical = np.median(per_pose)
-    tilt_here = (spread > math.radians(cs.spread_deg)) | (per_pose < 0.6 * typical)
-    if tilt_here.any() and cs.tilts_deg:
-        where = anchors[tilt_here]
-        where = where[anchor_points(points[where], cs.tilt_spacing_m, seed=seed)]
-        tilted = poses_at(
-            points,
-            normals,
-            where,
-            camera,
-            tilts_rad=tuple(math.radians(t) for t in cs.tilts_deg),
-            azimuths=cs.azimuths,
-        )
-        extra = candidate_views(tilted, footprint, cs.rolls)
-        from scipy.sparse import hstack
+    from services.viewpoint.local_search import weighted_search  # numba: loaded when used
 
-        matrix = hstack(
-            [matrix, coverage_matrix(extra, points, points, normals, camera, caster, **planning)]
-        ).tocsc()
-        cand = _join(cand, extra)
+    _, nominal = _limits(settings)
+    reach = footprint_radius_m(camera, settings.footprint)
+    own = np.flatnonzero(labels == region)
+    near = np.isfinite(cKDTree(points[own]).query(points, distance_upper_bound=reach)[0])
+    anchors = anchor_points(points, settings.candidates.anchor_spacing_m, seed=seed)
+    anchors = anchors[near[anchors]]
+    cand, matrix = _candidates(
+        points, normals, own, anchors, labels[anchors] == region, camera, caster, settings
+    )
     tilt = cand.poses.tilt_rad[cand.pose]
-    focal = points[cand.poses.anchors[cand.pose]]
 
-    # 2–3. set cover of the planning points
+    # 2-3. set cover of the region's planning points
+    search_seed = derive_seed(seed, region)
     result = solve_cover(
         matrix,
-        focal,
-        merge_radius_m=2 * reach,
         prefer=tilt,
         search_steps=settings.search_steps,
-        seed=seed,
+        seed=search_seed,
         ilp_seconds=settings.ilp_seconds,
     )
     selected = result.selected
@@ -171,7 +207,6 @@ def plan_by_cover(
 
     # 4. repair: check points the selection misses at the nominal limits join the rows, and
     # the cover is repaired and improved over them all (over-targeting the planning sample)
-    nominal = {"max_incidence_rad": settings.max_incidence_rad, "footprint": footprint}
     rows = matrix
     for round_ in range(settings.repair_rounds + 1):  # the last round adds, never removes
         seen = coverage_matrix(
@@ -194,37 +229,136 @@ def plan_by_cover(
         # the rows the repaired selection covers join the cover; the stragglers do not
         held = fix[:, added].getnnz(axis=1) > 0
         rows = vstack([rows, fix[np.flatnonzero(held)]]).tocsc()
-        selected = improve_cover(
-            rows, np.concatenate([selected, added]), focal, merge_radius_m=2 * reach
-        )
+        selected = prune_redundant(rows, np.concatenate([selected, added]))
         if settings.repair_search_steps:
-            rows.sort_indices()
-            selected = np.sort(
-                weighted_search(rows, selected, steps=settings.repair_search_steps, seed=seed)
+            selected = weighted_search(
+                rows, selected, steps=settings.repair_search_steps, seed=search_seed
             )
         counts[f"improved{round_}"] = len(selected)
     counts["final"] = len(selected)
-
-    # the planning points each view answers for: the nearest covering selected view
-    view_of_point = _responsible(matrix, selected, points, focal)
-    return CoverPlan(
-        positions=cand.positions[selected],
-        directions=cand.directions[selected],
-        ups=cand.ups[selected],
-        tilt_rad=tilt[selected],
-        view_of_point=view_of_point,
-        uncoverable=result.uncoverable,
+    views = _subset(cand, selected)
+    return RegionCover(
+        positions=views.positions,
+        directions=views.directions,
+        ups=views.ups,
+        tilt_rad=views.poses.tilt_rad,
+        anchors=views.poses.anchors,
+        shift_m=views.poses.shift_m,
+        uncoverable=own[result.uncoverable],
         candidates=len(cand),
         counts=counts,
     )
 
 
+def merge_regions(
+    points: Points,
+    normals: Vectors,
+    check_points: Points,
+    check_normals: Vectors,
+    covers: list[RegionCover],
+    camera: CameraModel,
+    caster: RayCaster,
+    settings: CoverSettings,
+) -> CoverPlan:
+    """The regions' views joined: a view whose every point and check point another view
+    images too (a double along a region boundary) is pruned, least useful first."""
+    planning, nominal = _limits(settings)
+    views = _concat([c.views() for c in covers])
+    matrix = coverage_matrix(views, points, points, normals, camera, caster, **planning)
+    checks = coverage_matrix(views, points, check_points, check_normals, camera, caster, **nominal)
+    selected = np.sort(prune_redundant(vstack([matrix, checks]).tocsc(), np.arange(len(views))))
+    counts: dict[str, int] = {}
+    for region, cover in enumerate(covers):
+        counts.update({f"region{region}.{k}": v for k, v in cover.counts.items()})
+    counts["joined"] = len(views)
+    counts["final"] = len(selected)
+    return CoverPlan(
+        positions=views.positions[selected],
+        directions=views.directions[selected],
+        ups=views.ups[selected],
+        tilt_rad=views.poses.tilt_rad[selected],
+        view_of_point=_responsible(matrix, selected, points, points[views.poses.anchors]),
+        uncoverable=np.sort(np.concatenate([c.uncoverable for c in covers])),
+        candidates=sum(c.candidates for c in covers),
+        counts=counts,
+    )
+
+
+def _candidates(
+    points: Points,
+    normals: Vectors,
+    rows: np.ndarray,
+    anchors: np.ndarray,
+    may_tilt: np.ndarray,
+    camera: CameraModel,
+    caster: RayCaster,
+    settings: CoverSettings,
+) -> tuple[Candidates, csc_matrix]:
+    """The candidates at ``anchors`` and their coverage matrix over the planning points
+    ``rows``, with the planning margins.
+
+    Every anchor is looked at along its normal and, where the normals around it bend, along
+    their mean within half a footprint and within a footprint (the bisector of an edge or a
+    bend). Anchors (of ``may_tilt``) where the surface bends within reach, or whose normal view
+    loses points to occlusion, also get tilted variants. Every pose is then refocused onto the
+    depth range of its footprint.
+    """
+    cs = settings.candidates
+    footprint = settings.footprint
+    planning, _ = _limits(settings)
+    reach = footprint_radius_m(camera, footprint)
+    focus = {
+        "max_incidence_rad": planning["max_incidence_rad"],
+        "radius_m": camera.fov_radius_m - settings.fov_margin_m,
+        "dof_margin_m": settings.dof_margin_m,
+    }
+    target = (points[rows], normals[rows])
+    poses = poses_at(points, normals, anchors, camera)
+    for radius in (reach / 2, reach):
+        mean = mean_normals(points, normals, anchors, radius)
+        bent = np.einsum("ij,ij->i", mean, normals[anchors]) < math.cos(math.radians(cs.bend_deg))
+        poses = poses.concat(along(points, normals, anchors[bent], mean[bent], camera))
+    poses = refocus(poses, points, points, normals, camera, **focus)
+    cand = candidate_views(poses, footprint, cs.rolls)
+    matrix = coverage_matrix(cand, points, *target, camera, caster, **planning)
+
+    spread = normal_spread(points, normals, anchors, reach)
+    per_pose = np.asarray(matrix.getnnz(axis=0)).reshape(len(poses), -1).max(axis=1)
+    normal_seen = per_pose[: len(anchors)]
+    typical = np.median(normal_seen[may_tilt]) if may_tilt.any() else 0.0
+    tilt_here = may_tilt & ((spread > math.radians(cs.spread_deg)) | (normal_seen < 0.6 * typical))
+    if not (tilt_here.any() and cs.tilts_deg):
+        return cand, matrix
+    where = anchors[tilt_here]
+    where = where[anchor_points(points[where], cs.tilt_spacing_m, seed=0)]
+    tilted = poses_at(
+        points,
+        normals,
+        where,
+        camera,
+        tilts_rad=tuple(math.radians(t) for t in cs.tilts_deg),
+        azimuths=cs.azimuths,
+    )
+    extra = candidate_views(
+        refocus(tilted, points, points, normals, camera, **focus), footprint, cs.rolls
+    )
+    matrix = hstack(
+        [matrix, coverage_matrix(extra, points, *target, camera, caster, **planning)]
+    ).tocsc()
+    return _join(cand, extra), matrix
+
+
+def _concat(parts: list[Candidates]) -> Candidates:
+    """Candidates of every part, one after another."""
+    out = parts[0]
+    for part in parts[1:]:
+        out = _join(out, part)
+    return out
+
+
 def _subset(cand: Candidates, idx: np.ndarray) -> Candidates:
     """The candidates ``idx`` only, each with its own pose."""
-    pose = cand.pose[idx]
-    p = cand.poses
-    poses = type(p)(p.positions[pose], p.directions[pose], p.anchors[pose], p.tilt_rad[pose])
-    return Candidates(poses, cand.ups[idx], np.arange(len(idx)))
+    return Candidates(cand.poses.take(cand.pose[idx]), cand.ups[idx], np.arange(len(idx)))
 
 
 def _join(a: Candidates, b: Candidates) -> Candidates:

@@ -76,7 +76,7 @@ def test_local_toml() -> None:
         "data_dir": ".vantage/queue",
         "segmenters": 2,
         "viewpoint": 1,
-        "lease_ttl_s": 5,
+        "lease_ttl_s": 30,
         "heartbeat_s": 1,
         "max_attempts": 3,
         "robot_bridge": 1,

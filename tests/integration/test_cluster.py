@@ -51,6 +51,24 @@ def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> 
         assert len(workers) >= 2, f"fov shards did not spread: {workers}"
 
 
+def test_cover_method_shards_by_region_and_equals_in_process_plan(start_cluster) -> None:
+    settings = FAST.model_copy(update={"method": "cover", "cover_region_mm2": 1000.0})
+    h = start_cluster(segmenters=2)
+    job = h.submit("cylinder", settings)
+    h.client.wait(job)
+    plan = h.client.result(job)
+    assert plan == in_process_plan("cylinder", settings)
+    assert h.client.status(job).tasks["cover"] == {"done": 2}  # one shard per region
+    assert json.loads(plan)["metrics"]["coverage"] >= 0.999
+    h.events.wait_for(lambda e: e.kind == "job_done" and e.job_id == job)
+    workers = {
+        e.worker_id.split(".")[0]
+        for e in h.events.seen  # type: ignore[union-attr]
+        if e.kind == "completed" and e.stage == "cover"
+    }
+    assert workers and workers <= {"segmenter-0", "segmenter-1"}
+
+
 def test_namespaces_do_not_see_each_others_jobs(start_cluster, tmp_path) -> None:
     h = start_cluster(segmenters=0, viewpoints=0)
     job = h.submit("cylinder")

@@ -16,9 +16,9 @@ def test_hollow_cylinder_executes_and_a_killed_bridge_repeats_no_capture(
     start_cluster, tmp_path: Path
 ) -> None:
     robot, audit = tmp_path / "robot", tmp_path / "audit"
-    h = start_cluster(
-        segmenters=2, bridges=1, robot_dir=robot, speedup=200.0, audit_dir=audit, lease_ttl_s=2.0
-    )
+    # the default lease TTL: the sampler holds the GIL for seconds on this part, and the
+    # killed bridge's task is requeued by its liveliness token, not by the TTL
+    h = start_cluster(segmenters=2, bridges=1, robot_dir=robot, speedup=200.0, audit_dir=audit)
     job = h.client.submit(
         part_source("hollow_cylinder", None),
         CameraModel.preset("paper"),

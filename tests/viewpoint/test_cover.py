@@ -11,9 +11,10 @@ import scipy.sparse as sp
 
 from common.camera import CameraModel
 from common.models import Plan, PlanSettings
-from services.viewpoint.cover import greedy_cover, prune_redundant, weighted_search
+from services.viewpoint.cover import greedy_cover, prune_redundant
+from services.viewpoint.local_search import weighted_search
 from vantage.parts import bundled_parts
-from vantage.pipeline import plan_part
+from vantage.pipeline import cover_region_count, plan_part
 from vantage.shapes import GENERATED
 
 CAM = CameraModel.preset("paper")
@@ -44,6 +45,29 @@ def test_weighted_search_finds_the_cover_greedy_misses():
     assert sorted(found.tolist()) == [1, 2]
     again = weighted_search(m, np.array([0, 1, 2]), steps=20, seed=0)
     assert found.tolist() == again.tolist()
+
+
+def test_weighted_search_keeps_a_cover_and_never_grows_it_on_a_random_matrix():
+    rng = np.random.default_rng(3)
+    m = sp.random(400, 120, density=0.05, random_state=rng, format="csc").astype(bool)
+    m = sp.hstack([m, sp.identity(400, format="csc", dtype=bool)]).tocsc()  # all coverable
+    m.sort_indices()
+    start = greedy_cover(m)
+    found = weighted_search(m, start, steps=3000, seed=1)
+    assert len(found) <= len(start)
+    assert (m[:, found].getnnz(axis=1) > 0).all()
+    assert found.tolist() == weighted_search(m, start, steps=3000, seed=1).tolist()
+
+
+def test_regions_shard_the_cover_and_the_merge_keeps_it_complete():
+    mesh = bundled_parts()["cylinder"].load()
+    whole = _cover(mesh)
+    split = plan_part(mesh, CAM, PlanSettings(method="cover", cover_region_mm2=1000.0))
+    counts = split.plan.metrics
+    assert cover_region_count(mesh, split.plan.settings) == 2
+    assert counts.coverage >= 0.999
+    # each boundary costs a few views, not a second plan's worth
+    assert whole.plan.metrics.viewpoints <= counts.viewpoints <= 1.2 * whole.plan.metrics.viewpoints
 
 
 @pytest.mark.parametrize(("name", "footprint"), [("sphere", "circle"), ("bulkhead", "square")])

@@ -1,0 +1,230 @@
+"""Row-weighting local search for unicost set cover, compiled with numba.
+
+`weighted_search` is the RWLS of Gao, Weise and Li (2015, "An efficient local search heuristic
+with row weighting for the unicost set covering problem"): from a cover, drop a view, then swap
+views while the weight of every point left uncovered grows, so points that are hard to cover
+steer later swaps. It runs a fixed number of swaps with its own seeded generator, so the result
+depends on the matrix, start and seed only, never on machine speed. Compiled, a swap costs a few
+microseconds, so tens of thousands of them fit in a planning budget of a second.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+
+if TYPE_CHECKING:
+    from scipy.sparse import csc_matrix
+
+__all__ = ["weighted_search"]
+
+
+def weighted_search(
+    matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int
+) -> np.ndarray:
+    """The smallest cover met in ``steps`` swaps of row-weighting local search from
+    ``selected``, sorted.
+
+    Whenever the current selection covers every coverable point it is recorded and its least
+    useful view dropped. Each swap then drops the selected view losing the least weight and
+    adds, among the candidates covering a random uncovered point, the one gaining the most; the
+    weight of every point left uncovered grows by one. Ties go to the view changed longest ago,
+    then the lower index; a view just added is not dropped next, nor one just dropped re-added.
+
+    Parameters
+    ----------
+    matrix : (n, c) sparse bool, CSC
+        Which points each candidate covers.
+    selected : (k,) int
+        A cover of every coverable point to start from.
+    steps : int
+        Swaps to try.
+    seed : int
+        Seeds the choice of uncovered point.
+    """
+    cols = matrix.tocsc()
+    rows = cols.tocsr()
+    best = _rwls(
+        cols.indptr.astype(np.int64),
+        cols.indices.astype(np.int32),  # half the memory traffic of int64 on the hot loops
+        rows.indptr.astype(np.int64),
+        rows.indices.astype(np.int32),
+        np.asarray(selected, dtype=np.int64),
+        int(steps),
+        np.uint64(seed & 0xFFFFFFFFFFFFFFFF),
+    )
+    return np.sort(best)
+
+
+@njit(cache=True, nogil=True)
+def _next(state: np.ndarray) -> np.uint64:
+    """splitmix64: the next pseudo-random word, advancing ``state[0]``."""
+    state[0] += np.uint64(0x9E3779B97F4A7C15)
+    z = state[0]
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, nogil=True)
+def _pick(members: np.ndarray, size: int, skip: int, score: np.ndarray, stamp: np.ndarray) -> int:
+    """Among ``members[:size]`` other than ``skip`` (unless it is the only one): the highest
+    score, then the oldest stamp, then the lowest index."""
+    best = -1
+    for i in range(size):
+        j = members[i]
+        if j == skip and size > 1:
+            continue
+        if (
+            best < 0
+            or score[j] > score[best]
+            or (score[j] == score[best] and stamp[j] < stamp[best])
+            or (score[j] == score[best] and stamp[j] == stamp[best] and j < best)
+        ):
+            best = j
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _rwls(
+    cp: np.ndarray,
+    ci: np.ndarray,
+    rp: np.ndarray,
+    ri: np.ndarray,
+    start: np.ndarray,
+    steps: int,
+    seed: np.uint64,
+) -> np.ndarray:
+    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix."""
+    n, c = len(rp) - 1, len(cp) - 1
+    weight = np.ones(n, np.int64)
+    count = np.zeros(n, np.int64)  # selected views covering each point
+    owner = np.zeros(n, np.int64)  # sum of their indices: the one view where count == 1
+    # unselected: weight it would newly cover; selected: minus the weight only it covers
+    score = (cp[1:] - cp[:-1]).astype(np.int64)
+    stamp = np.zeros(c, np.int64)
+    # the uncovered coverable points (index 0) and the selection (index 1), as sets: members,
+    # then each element's slot among them (-1 when out)
+    uncovered = (np.empty(n, np.int64), np.full(n, -1, np.int64))
+    current = (np.empty(c, np.int64), np.full(c, -1, np.int64))
+    sizes = np.zeros(2, np.int64)  # members of uncovered, of current
+    for p in range(n):
+        if rp[p + 1] > rp[p]:
+            _insert(uncovered, sizes, 0, p)
+    state = np.array([seed], np.uint64)
+    for j in start:
+        _add(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+
+    best = current[0][: sizes[1]].copy()
+    added = -1
+    for step in range(steps):
+        while sizes[0] == 0:  # a cover: record it, then drop its least useful view
+            best = current[0][: sizes[1]].copy()
+            j = _pick(current[0], sizes[1], -1, score, stamp)
+            _drop(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+            stamp[j] = step
+        j = _pick(current[0], sizes[1], added, score, stamp)
+        _drop(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+        stamp[j] = step
+        e = uncovered[0][_next(state) % np.uint64(sizes[0])]
+        row = ri[rp[e] : rp[e + 1]]
+        added = _pick(row, len(row), j, score, stamp)
+        _add(added, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+        stamp[added] = step
+        for i in range(sizes[0]):  # harder points weigh more
+            p = uncovered[0][i]
+            weight[p] += 1
+            for u in range(rp[p], rp[p + 1]):
+                score[ri[u]] += 1
+    if sizes[0] == 0 and sizes[1] < len(best):
+        best = current[0][: sizes[1]].copy()
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _insert(members: tuple, sizes: np.ndarray, which: int, x: int) -> None:
+    """Put ``x`` into set ``which`` (``members`` = (elements, slot of each))."""
+    members[1][x] = sizes[which]
+    members[0][sizes[which]] = x
+    sizes[which] += 1
+
+
+@njit(cache=True, nogil=True)
+def _remove(members: tuple, sizes: np.ndarray, which: int, x: int) -> None:
+    """Take ``x`` out of set ``which``: the last element fills its slot."""
+    i = members[1][x]
+    last = members[0][sizes[which] - 1]
+    members[0][i] = last
+    members[1][last] = i
+    members[1][x] = -1
+    sizes[which] -= 1
+
+
+@njit(cache=True, nogil=True)
+def _add(
+    j: int,
+    cp: np.ndarray,
+    ci: np.ndarray,
+    rp: np.ndarray,
+    ri: np.ndarray,
+    weight: np.ndarray,
+    count: np.ndarray,
+    owner: np.ndarray,
+    score: np.ndarray,
+    uncovered: tuple,
+    current: tuple,
+    sizes: np.ndarray,
+) -> None:
+    """Select view ``j``: its newly covered points are no gain to anyone now, and the points it
+    shares with a sole view are no longer that view's alone."""
+    for t in range(cp[j], cp[j + 1]):
+        p = ci[t]
+        if count[p] == 0:
+            _remove(uncovered, sizes, 0, p)
+            for u in range(rp[p], rp[p + 1]):
+                score[ri[u]] -= weight[p]
+        elif count[p] == 1:
+            score[owner[p]] += weight[p]
+        count[p] += 1
+        owner[p] += j
+    total = 0
+    for t in range(cp[j], cp[j + 1]):
+        if count[ci[t]] == 1:
+            total += weight[ci[t]]
+    score[j] = -total
+    _insert(current, sizes, 1, j)
+
+
+@njit(cache=True, nogil=True)
+def _drop(
+    j: int,
+    cp: np.ndarray,
+    ci: np.ndarray,
+    rp: np.ndarray,
+    ri: np.ndarray,
+    weight: np.ndarray,
+    count: np.ndarray,
+    owner: np.ndarray,
+    score: np.ndarray,
+    uncovered: tuple,
+    current: tuple,
+    sizes: np.ndarray,
+) -> None:
+    """Unselect view ``j``: points it alone covered are uncovered and gain every candidate
+    covering them their weight; points now covered once become their sole view's."""
+    _remove(current, sizes, 1, j)
+    for t in range(cp[j], cp[j + 1]):
+        p = ci[t]
+        count[p] -= 1
+        owner[p] -= j
+    score[j] = 0
+    for t in range(cp[j], cp[j + 1]):
+        p = ci[t]
+        if count[p] == 0:
+            _insert(uncovered, sizes, 0, p)
+            for u in range(rp[p], rp[p + 1]):
+                score[ri[u]] += weight[p]
+        elif count[p] == 1:
+            score[owner[p]] -= weight[p]

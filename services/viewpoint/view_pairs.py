@@ -1,0 +1,351 @@
+"""Compiled pair searches of candidate generation: the points within reach of each anchor, which
+of them a pose images, and the focal depth at which it images the most.
+
+`radius_pairs` finds the points within reach of each anchor on a uniform grid of cells one reach
+wide, as CSR over the anchors. The pose tests walk those pairs in one compiled loop, so the
+millions of pairs of a part never become temporary arrays. The
+tests are those of `common.imaging.view_masks` for the circle through the pose's focal plane:
+depth inside the DOF band, incidence within the limit, radial distance inside the footprint
+circle scaled along the perspective cone. Line of sight is left to the ray caster.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+# GNU OpenMP first where it is installed: numba would try TBB first and warn about the older
+# TBB that open3d ships; workqueue is the fallback every machine has
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
+__all__ = ["best_focus", "imaged_pairs", "radius_pairs"]
+
+
+def radius_pairs(
+    points: np.ndarray, centres: np.ndarray, radius_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points within ``radius_m`` of each centre, as CSR (indptr, point indices), each
+    centre's points in increasing index order."""
+    if len(points) == 0 or len(centres) == 0:
+        return np.zeros(len(centres) + 1, np.int64), np.empty(0, np.int64)
+    origin = np.minimum(points.min(axis=0), centres.min(axis=0))
+    cells = np.floor((points - origin) / radius_m).astype(np.int64)
+    shape = cells.max(axis=0) + 3
+    keys = _keys(cells + 1, shape)  # one cell of padding on every side
+    order = np.argsort(keys, kind="stable")
+    return _radius(points, keys[order], order.astype(np.int64), centres, origin, radius_m, shape)
+
+
+def _keys(cells: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """Linear cell index of integer cell coordinates."""
+    return cells[:, 0] + shape[0] * (cells[:, 1] + shape[1] * cells[:, 2])
+
+
+@njit(cache=True, nogil=True)
+def _scan(
+    i: int,
+    points: np.ndarray,
+    sorted_keys: np.ndarray,
+    order: np.ndarray,
+    centres: np.ndarray,
+    origin: np.ndarray,
+    radius: float,
+    shape: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """The points within ``radius`` of centre ``i``, scanning the 27 cells around its own:
+    written to ``out`` when it is long enough; the count in any case."""
+    m = 0
+    r_sq = radius * radius
+    cx = int(np.floor((centres[i, 0] - origin[0]) / radius)) + 1
+    cy = int(np.floor((centres[i, 1] - origin[1]) / radius)) + 1
+    cz = int(np.floor((centres[i, 2] - origin[2]) / radius)) + 1
+    for z in range(max(cz - 1, 0), min(cz + 2, shape[2])):
+        for y in range(max(cy - 1, 0), min(cy + 2, shape[1])):
+            # the three cells along x are consecutive keys: one run of the sorted points
+            x0, x1 = max(cx - 1, 0), min(cx + 1, shape[0] - 1)
+            base = shape[0] * (y + shape[1] * z)
+            lo = np.searchsorted(sorted_keys, base + x0)
+            hi = np.searchsorted(sorted_keys, base + x1, side="right")
+            for t in range(lo, hi):
+                p = order[t]
+                d0 = points[p, 0] - centres[i, 0]
+                d1 = points[p, 1] - centres[i, 1]
+                d2 = points[p, 2] - centres[i, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 <= r_sq:
+                    if m < len(out):
+                        out[m] = p
+                    m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _radius(
+    points: np.ndarray,
+    sorted_keys: np.ndarray,
+    order: np.ndarray,
+    centres: np.ndarray,
+    origin: np.ndarray,
+    radius: float,
+    shape: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`radius_pairs`, compiled: a counting pass, then each centre fills its own run."""
+    counts = np.zeros(len(centres), np.int64)
+    empty = np.empty(0, np.int64)
+    for i in prange(len(centres)):
+        counts[i] = _scan(i, points, sorted_keys, order, centres, origin, radius, shape, empty)
+    indptr = np.zeros(len(centres) + 1, np.int64)
+    indptr[1:] = np.cumsum(counts)
+    out = np.empty(indptr[-1], np.int64)
+    for i in prange(len(centres)):
+        run = out[indptr[i] : indptr[i + 1]]
+        _scan(i, points, sorted_keys, order, centres, origin, radius, shape, run)
+        run.sort()
+    return indptr, out
+
+
+def imaged_pairs(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    site_of_pose: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    standoff_m: float,
+    half_band_m: float,
+    max_incidence_rad: float,
+    radius_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(pose, point) of every pair that passes depth, incidence and footprint circle.
+
+    Parameters
+    ----------
+    indptr, near : CSR over the anchors: the points near anchor ``a`` are
+        ``near[indptr[a]:indptr[a + 1]]``.
+    site_of_pose : (p,) int, the anchor row of each pose.
+    positions, directions : (p, 3) float, camera centres (m) and unit axes toward the part.
+    points, normals : (n, 3) float, the points the pairs index.
+    standoff_m, half_band_m : float, focal distance and DOF half-band (m).
+    max_incidence_rad : float
+    radius_m : float, footprint circle radius at the focal plane (m).
+    """
+    return _imaged(
+        indptr.astype(np.int64),
+        near.astype(np.int64),
+        site_of_pose.astype(np.int64),
+        positions,
+        directions,
+        points,
+        normals,
+        standoff_m,
+        half_band_m,
+        math.cos(max_incidence_rad),
+        radius_m,
+    )
+
+
+def best_focus(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    site_of_pose: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    standoff_m: float,
+    half_band_m: float,
+    max_incidence_rad: float,
+    radius_m: float,
+    max_shift_m: float,
+) -> np.ndarray:
+    """Per pose, the shift (m, along its axis, toward the part) of the focal plane that puts the
+    most of its footprint's points inside the DOF band; ties go to the smallest shift.
+
+    The points considered are those inside the footprint circle within the incidence limit
+    whose depth is within ``half_band_m + max_shift_m`` of the stand-off; the band is slid over
+    their sorted depths. On a curved surface or over an edge this centres the band on the
+    depth range, as the paper does for a segment, instead of on the anchor.
+    """
+    return _focus(
+        indptr.astype(np.int64),
+        near.astype(np.int64),
+        site_of_pose.astype(np.int64),
+        positions,
+        directions,
+        points,
+        normals,
+        standoff_m,
+        half_band_m,
+        math.cos(max_incidence_rad),
+        radius_m,
+        max_shift_m,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _passes(
+    rel: np.ndarray,
+    axis: np.ndarray,
+    normal: np.ndarray,
+    cos_inc: float,
+    radius: float,
+    standoff: float,
+) -> float:
+    """The depth of a pair that passes incidence and footprint; NaN when it fails."""
+    depth = rel[0] * axis[0] + rel[1] * axis[1] + rel[2] * axis[2]
+    dist_sq = rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]
+    facing = -(rel[0] * normal[0] + rel[1] * normal[1] + rel[2] * normal[2])
+    if facing < math.sqrt(dist_sq) * cos_inc:
+        return math.nan
+    reach = radius * depth / standoff
+    if dist_sq - depth * depth > reach * reach:
+        return math.nan
+    return depth
+
+
+@njit(cache=True, nogil=True)
+def _imaged_of(
+    i: int,
+    indptr: np.ndarray,
+    near: np.ndarray,
+    site_of_pose: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    standoff: float,
+    half_band: float,
+    cos_inc: float,
+    radius: float,
+    out: np.ndarray,
+) -> int:
+    """The points pose ``i`` images: written to ``out`` when it is long enough; the count in
+    any case."""
+    rel = np.empty(3)
+    a = site_of_pose[i]
+    m = 0
+    for t in range(indptr[a], indptr[a + 1]):
+        p = near[t]
+        for d in range(3):
+            rel[d] = points[p, d] - positions[i, d]
+        depth = _passes(rel, directions[i], normals[p], cos_inc, radius, standoff)
+        if math.isnan(depth) or abs(depth - standoff) > half_band:
+            continue
+        if m < len(out):
+            out[m] = p
+        m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _imaged(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    site_of_pose: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    standoff: float,
+    half_band: float,
+    cos_inc: float,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`imaged_pairs`, compiled: a counting pass, then each pose fills its own run."""
+    poses = len(site_of_pose)
+    counts = np.zeros(poses, np.int64)
+    empty = np.empty(0, np.int64)
+    for i in prange(poses):
+        counts[i] = _imaged_of(
+            i,
+            indptr,
+            near,
+            site_of_pose,
+            positions,
+            directions,
+            points,
+            normals,
+            standoff,
+            half_band,
+            cos_inc,
+            radius,
+            empty,
+        )
+    starts = np.zeros(poses + 1, np.int64)
+    starts[1:] = np.cumsum(counts)
+    pose_out = np.empty(starts[-1], np.int64)
+    point_out = np.empty(starts[-1], np.int64)
+    for i in prange(poses):
+        pose_out[starts[i] : starts[i + 1]] = i
+        _imaged_of(
+            i,
+            indptr,
+            near,
+            site_of_pose,
+            positions,
+            directions,
+            points,
+            normals,
+            standoff,
+            half_band,
+            cos_inc,
+            radius,
+            point_out[starts[i] : starts[i + 1]],
+        )
+    return pose_out, point_out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _focus(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    site_of_pose: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    standoff: float,
+    half_band: float,
+    cos_inc: float,
+    radius: float,
+    max_shift: float,
+) -> np.ndarray:
+    """`best_focus`, compiled."""
+    shifts = np.zeros(len(site_of_pose))
+    for i in prange(len(site_of_pose)):
+        rel = np.empty(3)
+        a = site_of_pose[i]
+        depths = np.empty(indptr[a + 1] - indptr[a])
+        m = 0
+        for t in range(indptr[a], indptr[a + 1]):
+            p = near[t]
+            for d in range(3):
+                rel[d] = points[p, d] - positions[i, d]
+            depth = _passes(rel, directions[i], normals[p], cos_inc, radius, standoff)
+            if not math.isnan(depth) and abs(depth - standoff) <= half_band + max_shift:
+                depths[m] = depth - standoff
+                m += 1
+        if m == 0:
+            continue
+        depths = np.sort(depths[:m])
+        # slide a band of 2·half_band over the sorted depths: the window starting at each depth
+        best_count, best_shift = -1, 0.0
+        end = 0
+        for s in range(m):
+            while end < m and depths[end] <= depths[s] + 2 * half_band:
+                end += 1
+            # the band [depths[s], depths[s] + 2·half_band] holds depths[s:end]; centre it on
+            # that run's middle so both ends keep the same slack
+            centre = 0.5 * (depths[s] + depths[end - 1])
+            centre = min(max(centre, -max_shift), max_shift)
+            count = end - s
+            if count > best_count or (count == best_count and abs(centre) < abs(best_shift)):
+                best_count, best_shift = count, centre
+        shifts[i] = best_shift
+    return shifts
