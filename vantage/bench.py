@@ -269,10 +269,14 @@ def bench_table2(
 
 
 def _warm_up(camera: CameraModel, settings: PlanSettings) -> None:
-    """Plan a tiny part once so lazy loading is not charged to the first benchmarked part."""
+    """Plan a tiny part once per method so lazy loading (and the cover method's compiled
+    kernels, loaded from numba's cache or compiled) is not charged to the first benchmarked
+    part."""
     from vantage.shapes import regular_polygon
 
-    plan_part(regular_polygon(6, 400e-6, name="warm-up"), camera, settings)
+    tiny = regular_polygon(6, 400e-6, name="warm-up")
+    plan_part(tiny, camera, settings)
+    plan_part(tiny, camera, settings.model_copy(update={"method": "cover"}))
 
 
 def _console() -> Any:

@@ -58,24 +58,13 @@ def after(
         return Step([("planar", 0, base)])
     if stage == "cover":
         regions = int(done[("sample", 0)].facts["regions"])
-        shards = sorted(s for st, s in done if st == "cover")
-        if len(shards) < regions:
-            return Step()  # the join waits for the last shard
-        joined = dict(inputs)
-        joined.update({f"region-{s}": done[("cover", s)].outputs["region"] for s in shards})
-        return Step([("finish", 0, joined)])
+        return _join(inputs, done, "cover", regions, ("region",))
     if stage == "planar":
         base = {**inputs, "planar": outputs["planar"]}
         return Step([("fov", p, dict(base)) for p in range(int(facts["patches"]))])
     if stage == "fov":
         patches = int(done[("planar", 0)].facts["patches"])
-        shards = sorted(s for st, s in done if st == "fov")
-        if len(shards) < patches:
-            return Step()  # the join waits for the last shard
-        joined = dict(inputs)
-        joined.update({f"patch-{s}": done[("fov", s)].outputs["patch"] for s in shards})
-        joined.update({f"views-{s}": done[("fov", s)].outputs["views"] for s in shards})
-        return Step([("finish", 0, joined)])
+        return _join(inputs, done, "fov", patches, ("patch", "views"))
     if stage == "finish":
         if facts.get("execute"):
             return Step([("execute", 0, {**inputs, "plan": outputs["plan"]})])
@@ -83,3 +72,21 @@ def after(
     if stage == "execute":
         return Step(result_sha=inputs["plan"])
     raise ValueError(f"unknown stage {stage!r}")
+
+
+def _join(
+    inputs: dict[str, str],
+    done: dict[tuple[str, int], Done],
+    stage: str,
+    shards: int,
+    names: tuple[str, ...],
+) -> Step:
+    """The finish task once all ``shards`` of ``stage`` are done (none before): the inputs plus
+    each shard's outputs ``names``, output ``name`` of shard s as input ``f"{name}-{s}"``."""
+    finished = sorted(s for st, s in done if st == stage)
+    if len(finished) < shards:
+        return Step()  # the join waits for the last shard
+    joined = dict(inputs)
+    for name in names:
+        joined.update({f"{name}-{s}": done[(stage, s)].outputs[name] for s in finished})
+    return Step([("finish", 0, joined)])

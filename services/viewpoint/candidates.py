@@ -1,14 +1,16 @@
 """Candidate viewpoints for coverage-driven planning, and the sparse matrix of what each images.
 
-A candidate looks at an *anchor*, a point of the planning sample, from one stand-off away with its
-focal plane through the anchor: along the anchor's normal, or tilted from it (for bores, inner
-corners and thin edges, where the normal view is blocked or sees one face only). With the square
-footprint each pose is offered at a few rolls; a roll moves nothing but the image's orientation,
-so the depth, incidence and line-of-sight tests are shared by the rolls of one pose.
+A candidate looks at an *anchor*, a point of the planning sample, from one stand-off away: along
+the anchor's normal, along the mean normal around it (an edge's bisector), or tilted from it (for
+bores, inner corners and thin edges, where the normal view is blocked or sees one face only).
+`refocus` then slides its focal plane along the axis onto its footprint's depth range. With the
+square footprint each pose is offered at a few rolls; a roll moves nothing but the image's
+orientation, so the depth, incidence and line-of-sight tests are shared by the rolls of a pose.
 
 The coverage matrix has a row per point and a column per candidate. Only pairs that can interact
 are ever tested: an imaged point lies within the FOV cone and the DOF band, so within a sphere of
-``reach`` around the focal point; a k-d tree finds those pairs for all anchors at once.
+``reach`` around the focal point; a uniform grid (`services.viewpoint.view_pairs`) finds those
+pairs for all anchors at once, and compiled loops test them.
 """
 
 from __future__ import annotations
