@@ -341,7 +341,7 @@ def coverage_matrix(
     """
     from scipy.sparse import csc_matrix
 
-    from services.viewpoint.view_pairs import imaged_pairs
+    from services.viewpoint.view_pairs import imaged_pairs, sight_rays
 
     poses = candidates.poses
     half_dof = camera.dof_m / 2
@@ -366,24 +366,19 @@ def coverage_matrix(
         max_incidence_rad=max_incidence_rad,
         radius_m=radius - fov_margin_m,
     )
-    rel = points[point_ids] - poses.positions[pose_ids]
-    axis = poses.directions[pose_ids]
-    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-    scale = np.einsum("ij,ij->i", rel, axis) / camera.standoff_m
-
     # line of sight, one batch: from the point back toward the camera, blocked by any hit
     # nearer than the camera
-    back = -rel / dist[:, None]
-    hit = caster.first_hit_distance(points[point_ids] + back * _RAY_START_M, back)
-    seen = hit >= dist - _RAY_START_M - 1e-5
-    pose_ids, point_ids, rel, axis, scale = (
-        a[seen] for a in (pose_ids, point_ids, rel, axis, scale)
-    )
+    origins, back, dist = sight_rays(pose_ids, point_ids, poses.positions, points, _RAY_START_M)
+    seen = caster.first_hit_distance(origins, back) >= dist - _RAY_START_M - 1e-5
+    pose_ids, point_ids = pose_ids[seen], point_ids[seen]
 
     n, c = len(points), len(candidates)
     if footprint == "circle":  # one candidate per pose, the same index
         return csc_matrix((np.ones(len(pose_ids), bool), (point_ids, pose_ids)), shape=(n, c))
     # square: each roll of a pose keeps the pairs inside its rotated rectangle
+    rel = points[point_ids] - poses.positions[pose_ids]
+    axis = poses.directions[pose_ids]
+    scale = np.einsum("ij,ij->i", rel, axis) / camera.standoff_m
     rolls = len(candidates) // len(poses)
     width, height = camera.footprint_m
     rows, cols = [], []

@@ -1,4 +1,4 @@
-"""Set cover over a sparse coverage matrix: lazy greedy, redundancy pruning, row-weighting local
+"""Set cover over a sparse coverage matrix: greedy, redundancy pruning, row-weighting local
 search and an optional ILP polish.
 
 Every function takes the (points × candidates) boolean matrix of
@@ -7,16 +7,13 @@ or randomness inside except the ILP's time limit, so the same matrix gives the s
 
 Notes
 -----
-Greedy set cover is within a factor ln(n) + 1 of the optimum (Chvátal 1979); the lazy variant
-(Minoux 1978) re-scores a candidate only when it reaches the top of the heap, exact because
-gains never grow. `weighted_search` (`services.viewpoint.local_search`) is the row-weighting
-local search of Gao, Weise and Li (2015), run for a fixed number of swaps so the result does not
-depend on machine speed.
+Greedy set cover is within a factor ln(n) + 1 of the optimum (Chvátal 1979). The row-weighting
+local search is that of Gao, Weise and Li (2015), run for a fixed number of swaps so the result
+does not depend on machine speed. Both are compiled (`services.viewpoint.cover_kernels`).
 """
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -46,48 +43,14 @@ class CoverResult:
 
 
 def greedy_cover(
-    matrix: csc_matrix,
-    *,
-    covered: np.ndarray | None = None,
-    prefer: np.ndarray | None = None,
-    leave: int = 0,
+    matrix: csc_matrix, *, prefer: np.ndarray | None = None, leave: int = 0
 ) -> np.ndarray:
-    """Lazy greedy set cover of every coverable, not yet ``covered`` point (or of all but
-    ``leave`` of them); candidate indices in the order chosen.
+    """Greedy set cover of every coverable point (or of all but ``leave`` of them); candidate
+    indices in the order chosen. Ties go to the smaller ``prefer`` (e.g. the tilt), then the
+    lower index. Compiled: `services.viewpoint.cover_kernels.greedy`."""
+    from services.viewpoint.cover_kernels import greedy  # numba: loaded when used
 
-    Parameters
-    ----------
-    matrix : (n, c) sparse bool, CSC
-    covered : (n,) bool, optional
-        Points already covered (by an earlier selection); they earn no gain.
-    prefer : (c,) float, optional
-        Tie-break among equal gains, smaller first (e.g. the tilt); then the lower index.
-    leave : int
-        Stop once at most this many coverable points are left uncovered.
-    """
-    indptr, indices = matrix.indptr, matrix.indices
-    done = np.zeros(matrix.shape[0], bool) if covered is None else covered.copy()
-    tie = np.zeros(matrix.shape[1]) if prefer is None else prefer
-    # initial gains: each candidate's points not yet covered
-    gains = np.diff(indptr) - matrix.T.dot(done.astype(np.int64))
-    heap = [(-int(g), float(tie[c]), int(c)) for c, g in enumerate(gains) if g > 0]
-    heapq.heapify(heap)
-    coverable = np.diff(matrix.tocsr().indptr) > 0
-    left = int(np.count_nonzero(coverable & ~done))
-    chosen = []
-    while heap and left > leave:
-        _, t, c = heapq.heappop(heap)
-        rows = indices[indptr[c] : indptr[c + 1]]
-        gain = int(np.count_nonzero(~done[rows]))  # gains only shrink: re-score lazily
-        if gain == 0:
-            continue
-        if heap and gain < -heap[0][0]:
-            heapq.heappush(heap, (-gain, t, c))
-            continue
-        chosen.append(c)
-        done[rows] = True
-        left -= gain
-    return np.array(chosen, dtype=np.int64)
+    return greedy(matrix, prefer=prefer, leave=leave)
 
 
 def prune_redundant(matrix: csc_matrix, selected: np.ndarray) -> np.ndarray:
@@ -161,7 +124,7 @@ def solve_cover(
     best = prune_redundant(matrix, greedy)
     counts = {"greedy": len(greedy), "pruned": len(best)}
     if search_steps > 0:
-        from services.viewpoint.local_search import weighted_search  # numba: loaded when used
+        from services.viewpoint.cover_kernels import weighted_search  # numba: loaded when used
 
         best = weighted_search(matrix, best, steps=search_steps, seed=seed)
         counts["searched"] = len(best)

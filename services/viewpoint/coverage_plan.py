@@ -180,7 +180,7 @@ def plan_region(
     """
     from scipy.spatial import cKDTree
 
-    from services.viewpoint.local_search import weighted_search  # numba: loaded when used
+    from services.viewpoint.cover_kernels import weighted_search  # numba: loaded when used
 
     _, nominal = _limits(settings)
     reach = footprint_radius_m(camera, settings.footprint)

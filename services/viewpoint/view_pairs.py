@@ -21,7 +21,7 @@ from numba import njit, prange
 # TBB that open3d ships; workqueue is the fallback every machine has
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
-__all__ = ["best_focus", "imaged_pairs", "radius_pairs"]
+__all__ = ["best_focus", "imaged_pairs", "radius_pairs", "sight_rays"]
 
 
 def radius_pairs(
@@ -349,3 +349,31 @@ def _focus(
                 best_count, best_shift = count, centre
         shifts[i] = best_shift
     return shifts
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def sight_rays(
+    pose_ids: np.ndarray,
+    point_ids: np.ndarray,
+    positions: np.ndarray,
+    points: np.ndarray,
+    start_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The line-of-sight ray of each (pose, point) pair, from the point toward the camera:
+    origins ``start_m`` off the point (clear of its own face), unit directions, and the
+    distance from the point to the camera."""
+    m = len(pose_ids)
+    origins = np.empty((m, 3))
+    back = np.empty((m, 3))
+    dist = np.empty(m)
+    for k in prange(m):
+        i, p = pose_ids[k], point_ids[k]
+        d0 = positions[i, 0] - points[p, 0]
+        d1 = positions[i, 1] - points[p, 1]
+        d2 = positions[i, 2] - points[p, 2]
+        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        dist[k] = length
+        back[k, 0], back[k, 1], back[k, 2] = d0 / length, d1 / length, d2 / length
+        for d in range(3):
+            origins[k, d] = points[p, d] + back[k, d] * start_m
+    return origins, back, dist

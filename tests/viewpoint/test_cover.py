@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from common.camera import CameraModel
 from common.models import Plan, PlanSettings
 from services.viewpoint.cover import greedy_cover, prune_redundant
-from services.viewpoint.local_search import weighted_search
+from services.viewpoint.cover_kernels import weighted_search
 from vantage.parts import bundled_parts
 from vantage.pipeline import cover_region_count, plan_part
 from vantage.shapes import GENERATED

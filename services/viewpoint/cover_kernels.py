@@ -1,5 +1,6 @@
-"""Row-weighting local search for unicost set cover, compiled with numba.
+"""Compiled (numba) kernels of unicost set cover: greedy, and row-weighting local search.
 
+`greedy` is plain greedy set cover, exact (every gain kept current), in a few milliseconds.
 `weighted_search` is the RWLS of Gao, Weise and Li (2015, "An efficient local search heuristic
 with row weighting for the unicost set covering problem"): from a cover, drop a view, then swap
 views while the weight of every point left uncovered grows, so points that are hard to cover
@@ -18,7 +19,67 @@ from numba import njit
 if TYPE_CHECKING:
     from scipy.sparse import csc_matrix
 
-__all__ = ["weighted_search"]
+__all__ = ["greedy", "weighted_search"]
+
+
+def greedy(matrix: csc_matrix, *, prefer: np.ndarray | None = None, leave: int = 0) -> np.ndarray:
+    """Greedy set cover of every coverable point (or of all but ``leave`` of them): candidate
+    indices in the order chosen.
+
+    Parameters
+    ----------
+    matrix : (n, c) sparse bool, CSC
+    prefer : (c,) float, optional
+        Tie-break among equal gains, smaller first (e.g. the tilt); then the lower index.
+    leave : int
+        Stop once at most this many coverable points are left uncovered.
+    """
+    cols = matrix.tocsc()
+    rows = cols.tocsr()
+    tie = np.zeros(cols.shape[1]) if prefer is None else np.asarray(prefer, dtype=np.float64)
+    return _greedy(
+        cols.indptr.astype(np.int64),
+        cols.indices.astype(np.int32),
+        rows.indptr.astype(np.int64),
+        rows.indices.astype(np.int32),
+        tie,
+        int(leave),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _greedy(
+    cp: np.ndarray, ci: np.ndarray, rp: np.ndarray, ri: np.ndarray, tie: np.ndarray, leave: int
+) -> np.ndarray:
+    """`greedy` on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix."""
+    n, c = len(rp) - 1, len(cp) - 1
+    gain = (cp[1:] - cp[:-1]).astype(np.int64)
+    done = np.zeros(n, np.bool_)
+    left = 0
+    for p in range(n):
+        if rp[p + 1] > rp[p]:
+            left += 1
+    chosen = np.empty(c, np.int64)
+    k = 0
+    while left > leave:
+        best = -1
+        for j in range(c):
+            if gain[j] > 0 and (
+                best < 0 or gain[j] > gain[best] or (gain[j] == gain[best] and tie[j] < tie[best])
+            ):
+                best = j  # scanning up, so an equal gain and tie keeps the lower index
+        if best < 0:
+            break
+        chosen[k] = best
+        k += 1
+        for t in range(cp[best], cp[best + 1]):
+            p = ci[t]
+            if not done[p]:
+                done[p] = True
+                left -= 1
+                for u in range(rp[p], rp[p + 1]):
+                    gain[ri[u]] -= 1
+    return chosen[:k].copy()
 
 
 def weighted_search(
