@@ -268,6 +268,10 @@ def bench_table2(
     return rows
 
 
+#: Generated parts the planner was not tuned on (`vantage bench --generated`).
+UNSEEN = ("twisted_blade", "bracket", "channel", "torus", "blind_hole_block")
+
+
 def _warm_up(camera: CameraModel, settings: PlanSettings) -> None:
     """Plan a tiny part once per method so lazy loading (and the cover method's compiled
     kernels, loaded from numba's cache or compiled) is not charged to the first benchmarked
@@ -1042,6 +1046,10 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.parts:
         wanted = set(args.parts.split(","))
         specs = [s for s in specs if s.name in wanted]
+    if getattr(args, "generated", False):
+        from vantage.shapes import GENERATED
+
+        specs = [GENERATED[n] for n in UNSEEN]
     if args.large:
         from vantage.shapes import GENERATED
 

@@ -148,6 +148,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
     )
+    bench.add_argument(
+        "--generated",
+        action="store_true",
+        help="plan the generated parts the planner was not tuned on (twisted blade, bracket "
+        "with holes, channel, torus, blind-hole block) instead of the paper's",
+    )
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument(
         "--presegment",

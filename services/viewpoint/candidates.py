@@ -200,8 +200,10 @@ def mean_normals(points: Points, normals: Vectors, anchors: np.ndarray, radius_m
     bend, the bisector a view seeing both sides wants."""
     pairs = _reach_pairs(points, points[anchors], radius_m)
     owner, near = _expand(pairs, np.arange(len(anchors)))
-    total = np.zeros((len(anchors), 3))
-    np.add.at(total, owner, normals[near])
+    # per-axis bincount: ufunc.at is several times slower on these long runs
+    total = np.column_stack(
+        [np.bincount(owner, weights=normals[near, d], minlength=len(anchors)) for d in range(3)]
+    )
     length = np.linalg.norm(total, axis=1)
     flat = length < 1e-9  # opposite faces cancel (a thin wall): keep the anchor's own normal
     total[flat], length[flat] = normals[anchors[flat]], 1.0

@@ -38,7 +38,7 @@ class CoverResult:
     selected: np.ndarray  # (k,) int64, candidate indices, sorted
     #: Points of the matrix no candidate covers (they are left out of the cover).
     uncoverable: np.ndarray  # (u,) int64
-    #: Viewpoints after each phase: greedy, pruned, merged, ilp.
+    #: Viewpoints after each phase: greedy, pruned, searched, ilp.
     counts: dict[str, int]
 
 

@@ -8,8 +8,8 @@ sharded by region.
 2. A sparse coverage matrix says which planning points each candidate images, with a margin:
    the footprint shrunk and the DOF band narrowed, so the space between planning points is
    imaged too.
-3. Set cover (`services.viewpoint.cover`): lazy greedy, pruning, a compiled row-weighting local
-   search of fixed length, optional ILP.
+3. Set cover (`services.viewpoint.cover`): greedy, pruning, a row-weighting local search of
+   fixed length (both compiled), optional ILP.
 4. Repair: an internal check sample (seeded apart from the verifier's) at the verification
    density is tested against the selection at the nominal limits; points it misses (all but
    ``repair_tolerance`` of the sample) are covered from the same candidates, and the selection
@@ -18,7 +18,7 @@ sharded by region.
 Steps 1-4 run per region (`plan_region`): the planning points split into compact regions, each
 covered by candidates anchored in it or within a footprint of it (`region_labels` splits them).
 `merge_regions` joins the regions' views and prunes the doubles along their boundaries.
-`vantage.pipeline` runs the regions on threads in process; the cluster runs each as a task.
+`vantage.pipeline` runs the regions in turn in process; the cluster runs each as a task.
 """
 
 from __future__ import annotations
