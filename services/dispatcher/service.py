@@ -389,8 +389,9 @@ class Dispatcher:
 def main(config: DispatcherConfig) -> int:
     """Run a dispatcher until SIGTERM or SIGINT."""
     from common.audit import AuditRecorder
-    from common.signals import wait_for_shutdown
+    from common.signals import shutdown_event, wait_for_shutdown
 
+    shutdown_event()  # handlers before serving: a SIGTERM once a client is answered must drain
     store = Store(config.data_dir, policy=config.policy)
     recorder = AuditRecorder(config.audit_dir, "dispatcher") if config.audit_dir else None
     try:
