@@ -63,6 +63,17 @@ class RayCaster:
         hits = self._scene.cast_rays(self._o3c.Tensor(rays))
         return hits["t_hit"].numpy().astype(np.float64)
 
+    def blocked(self, origins: Points, segments: Points) -> Bools:
+        """Whether any surface lies on each segment from ``origins`` to ``origins + segments``.
+
+        An any-hit test (Embree's occlusion query), about twice as fast as finding the first hit:
+        it stops at the first surface met and looks no farther than the segment's end.
+        """
+        if len(origins) == 0:
+            return np.zeros(0, bool)
+        rays = np.hstack([origins - self._offset, segments]).astype(np.float32)
+        return self._scene.test_occlusions(self._o3c.Tensor(rays), tfar=1.0).numpy()
+
     def cast(self, origins: Points, directions: Points) -> RayHits:
         """Distance to, and triangle of, the first hit along each unit ray.
 
@@ -90,8 +101,9 @@ class RayCaster:
         """
         delta = targets - origins
         dist = np.linalg.norm(delta, axis=1)
-        directions = delta / np.maximum(dist, 1e-12)[:, None]
-        return self.first_hit_distance(origins, directions) >= dist - HIT_TOLERANCE_M
+        # stop the segment short of the target, so the target's own face does not block it
+        short = np.maximum(dist - HIT_TOLERANCE_M, 0.0) / np.maximum(dist, 1e-12)
+        return ~self.blocked(origins, delta * short[:, None])
 
     def closest_faces(self, points: Points) -> np.ndarray:
         """Index of the triangle nearest each point, (n,) int64."""

@@ -23,6 +23,7 @@ import numpy as np
 
 from common.camera import CameraModel
 from common.coverage import footprint_radius_m
+from common.raycast import HIT_TOLERANCE_M
 from common.types import Footprint, Points, Vectors
 
 if TYPE_CHECKING:
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CandidateSettings",
     "Candidates",
+    "Neighbourhoods",
     "Poses",
     "along",
     "anchor_points",
@@ -40,6 +42,7 @@ __all__ = [
     "coverage_matrix",
     "mean_normals",
     "normal_spread",
+    "pair_reach",
     "poses_at",
     "refocus",
 ]
@@ -195,19 +198,12 @@ def along(
     )
 
 
-def mean_normals(points: Points, normals: Vectors, anchors: np.ndarray, radius_m: float) -> Vectors:
-    """The unit mean of the normals within ``radius_m`` of each anchor: along an edge or over a
-    bend, the bisector a view seeing both sides wants."""
-    pairs = _reach_pairs(points, points[anchors], radius_m)
-    owner, near = _expand(pairs, np.arange(len(anchors)))
-    # per-axis bincount: ufunc.at is several times slower on these long runs
-    total = np.column_stack(
-        [np.bincount(owner, weights=normals[near, d], minlength=len(anchors)) for d in range(3)]
-    )
-    length = np.linalg.norm(total, axis=1)
-    flat = length < 1e-9  # opposite faces cancel (a thin wall): keep the anchor's own normal
-    total[flat], length[flat] = normals[anchors[flat]], 1.0
-    return total / length[:, None]
+def mean_normals(
+    points: Points, normals: Vectors, near: Neighbourhoods, radius_m: float
+) -> Vectors:
+    """The unit mean of the normals within ``radius_m`` of each of ``near``'s sites: along an
+    edge or over a bend, the bisector a view seeing both sides wants."""
+    return near.normal_stats(points, normals, radius_m)[0]
 
 
 def refocus(
@@ -220,20 +216,21 @@ def refocus(
     max_incidence_rad: float,
     radius_m: float,
     dof_margin_m: float = 0.0,
+    near: Neighbourhoods | None = None,
 ) -> Poses:
     """The poses moved along their axes so their DOF band holds the most footprint points
     (`services.viewpoint.view_pairs.best_focus`); the focal plane stays within half a band of
-    the anchor, so the anchor stays in focus."""
+    the anchor, so the anchor stays in focus. ``near`` (of ``points`` around the anchors, wide
+    enough) saves the radius search."""
     from services.viewpoint.view_pairs import best_focus
 
     half_band = camera.dof_m / 2 - dof_margin_m
-    sites_used = np.unique(poses.anchors)
     reach = math.hypot(radius_m * (1 + 2 * half_band / camera.standoff_m), 2 * half_band)
-    pairs = _reach_pairs(points, sites[sites_used], reach * (1 + 1e-9))
+    near = _wide_enough(near, points, sites, poses.anchors, reach)
     shift = best_focus(
-        pairs.indptr,
-        pairs.points,
-        np.searchsorted(sites_used, poses.anchors),
+        near.indptr,
+        near.points,
+        near.rows(poses.anchors),
         poses.positions,
         poses.directions,
         points,
@@ -280,28 +277,66 @@ def candidate_views(poses: Poses, footprint: Footprint, rolls: int) -> Candidate
 
 
 @dataclass(frozen=True)
-class _Pairs:
-    """Anchor–point pairs within reach, grouped by anchor (CSR)."""
+class Neighbourhoods:
+    """The points within ``radius_m`` of each of some sites (CSR over the sites): built by one
+    radius search and shared by every pair test of those sites with a reach no larger."""
 
-    indptr: np.ndarray  # (centres + 1,), pairs of centre a are indptr[a]:indptr[a + 1]
-    points: np.ndarray  # point index of each pair
+    sites: np.ndarray  # (s,) int64, sorted point indices of the sites
+    indptr: np.ndarray  # (s + 1,), the points near site row i are points[indptr[i]:indptr[i + 1]]
+    points: np.ndarray  # point index of each pair, increasing within each site's run
+    radius_m: float
+
+    @classmethod
+    def around(cls, points: Points, sites: np.ndarray, radius_m: float) -> Neighbourhoods:
+        """The points within ``radius_m`` of each of ``sites`` (indices into ``points``)."""
+        from services.viewpoint.view_pairs import radius_pairs
+
+        sites = np.unique(sites)
+        indptr, near = radius_pairs(points, points[sites], radius_m * (1 + 1e-9))
+        return cls(sites, indptr, near, radius_m)
+
+    def rows(self, sites: np.ndarray) -> np.ndarray:
+        """The row of each of ``sites``; every one must be among this object's sites."""
+        rows = np.searchsorted(self.sites, sites)
+        if len(sites) and (rows.max() >= len(self.sites) or (self.sites[rows] != sites).any()):
+            raise ValueError("a pose looks at an anchor these neighbourhoods were not built for")
+        return rows
+
+    def normal_stats(
+        self, points: Points, normals: Vectors, radius_m: float
+    ) -> tuple[Vectors, np.ndarray]:
+        """Per site, the unit mean of the normals within ``radius_m`` and the least cosine
+        between its normal and theirs (`services.viewpoint.view_pairs.neighbour_normals`)."""
+        from services.viewpoint.view_pairs import neighbour_normals
+
+        if radius_m > self.radius_m * (1 + 1e-9):
+            raise ValueError(f"neighbourhoods of {self.radius_m} m cannot answer {radius_m} m")
+        return neighbour_normals(self.indptr, self.points, self.sites, points, normals, radius_m)
 
 
-def _reach_pairs(points: Points, centres: Points, reach_m: float) -> _Pairs:
-    """Points within ``reach_m`` of each centre, as CSR over the centres."""
+def pair_reach(camera: CameraModel, footprint: Footprint) -> float:
+    """How far from its anchor a refocused pose can image a point: the footprint widened
+    along the cone to the far end of the DOF band, beside that band and the largest shift
+    (half a band). Neighbourhoods this wide serve every pair test of the cover method."""
+    half_dof = camera.dof_m / 2
+    radius = footprint_radius_m(camera, footprint)
+    return math.hypot(radius * (1 + 2 * half_dof / camera.standoff_m), 2 * half_dof)
+
+
+def _wide_enough(
+    near: Neighbourhoods | None, points: Points, sites: Points, anchors: np.ndarray, reach: float
+) -> Neighbourhoods:
+    """``near`` when given (it must reach ``reach``), else the neighbourhoods of ``points``
+    around the ``anchors`` (indices into ``sites``)."""
+    if near is not None:
+        if near.radius_m < reach * (1 - 1e-9):
+            raise ValueError(f"neighbourhoods of {near.radius_m} m cannot answer {reach} m")
+        return near
     from services.viewpoint.view_pairs import radius_pairs
 
-    return _Pairs(*radius_pairs(points, centres, reach_m))
-
-
-def _expand(pairs: _Pairs, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(owner, point) of every pair of each entry of ``anchors``; owner indexes ``anchors``."""
-    starts, ends = pairs.indptr[anchors], pairs.indptr[anchors + 1]
-    counts = ends - starts
-    owner = np.repeat(np.arange(len(anchors)), counts)
-    # position of each pair inside its anchor's run, added to the run's start
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    return owner, pairs.points[np.repeat(starts, counts) + offsets]
+    used = np.unique(anchors)
+    indptr, pairs = radius_pairs(points, sites[used], reach * (1 + 1e-9))
+    return Neighbourhoods(used, indptr, pairs, reach)
 
 
 def coverage_matrix(
@@ -316,6 +351,7 @@ def coverage_matrix(
     footprint: Footprint = "circle",
     fov_margin_m: float = 0.0,
     dof_margin_m: float = 0.0,
+    near: Neighbourhoods | None = None,
 ) -> csc_matrix:
     """Which points each candidate images in focus, unoccluded: a sparse (points × candidates)
     boolean matrix.
@@ -323,8 +359,8 @@ def coverage_matrix(
     The tests are those of `common.imaging.view_masks` (with the margins shrinking the
     footprint and the DOF band) plus line of sight; rays are cast in one batch, from each point
     toward the camera (the part is the only occluder, so only the first centimetres matter).
-    The focal point of every candidate is its anchor, which makes the reach sphere of a pose
-    that of its anchor.
+    A pose images only points within `pair_reach` of its anchor (its focal point lies within
+    its shift of it), so the pairs come from one radius search around the anchors.
 
     Parameters
     ----------
@@ -340,25 +376,25 @@ def coverage_matrix(
     footprint : {"circle", "square"}
     fov_margin_m, dof_margin_m : float, metres
         Planning margins, as in `view_masks`.
+    near : Neighbourhoods, optional
+        Of ``points`` around the anchors, at least `pair_reach` wide: saves the radius search.
     """
-    from scipy.sparse import csc_matrix
-
-    from services.viewpoint.view_pairs import imaged_pairs, sight_rays
+    from services.viewpoint.view_pairs import imaged_pairs, rectangle_columns, sight_rays
 
     poses = candidates.poses
     half_dof = camera.dof_m / 2
     radius = footprint_radius_m(camera, footprint)
-    # the focal point lies within |shift| of the anchor, so its reach sphere within this one
+    # an imaged point lies within the cone's radius at the far end of the band, and within
+    # the band, offset by the shift, along the axis
     shift = float(np.abs(poses.shift_m).max(initial=0.0))
-    reach = math.hypot(radius * (1 + half_dof / camera.standoff_m), half_dof) + shift
-    sites_used = np.unique(poses.anchors)
-    pairs = _reach_pairs(points, sites[sites_used], reach * (1 + 1e-9))
+    reach = math.hypot(radius * (1 + half_dof / camera.standoff_m), half_dof + shift)
+    near = _wide_enough(near, points, sites, poses.anchors, reach)
     # depth, DOF, incidence and the circumscribed circle of the footprint (which bounds every
     # roll's): independent of the roll, so once per pose
     pose_ids, point_ids = imaged_pairs(
-        pairs.indptr,
-        pairs.points,
-        np.searchsorted(sites_used, poses.anchors),  # pose → its anchor's row among sites_used
+        near.indptr,
+        near.points,
+        near.rows(poses.anchors),
         poses.positions,
         poses.directions,
         points,
@@ -370,41 +406,50 @@ def coverage_matrix(
     )
     # line of sight, one batch: from the point back toward the camera, blocked by any hit
     # nearer than the camera
-    origins, back, dist = sight_rays(pose_ids, point_ids, poses.positions, points, _RAY_START_M)
-    seen = caster.first_hit_distance(origins, back) >= dist - _RAY_START_M - 1e-5
+    origins, segments = sight_rays(
+        pose_ids, point_ids, poses.positions, points, _RAY_START_M, HIT_TOLERANCE_M
+    )
+    seen = ~caster.blocked(origins, segments)
     pose_ids, point_ids = pose_ids[seen], point_ids[seen]
 
     n, c = len(points), len(candidates)
-    if footprint == "circle":  # one candidate per pose, the same index
-        return csc_matrix((np.ones(len(pose_ids), bool), (point_ids, pose_ids)), shape=(n, c))
+    if footprint == "circle":  # one candidate per pose, the same index; pairs grouped by pose
+        indptr = np.zeros(c + 1, np.int64)
+        indptr[1:] = np.cumsum(np.bincount(pose_ids, minlength=c))
+        return _columns(indptr, point_ids, n)
     # square: each roll of a pose keeps the pairs inside its rotated rectangle
-    rel = points[point_ids] - poses.positions[pose_ids]
-    axis = poses.directions[pose_ids]
-    scale = np.einsum("ij,ij->i", rel, axis) / camera.standoff_m
-    rolls = len(candidates) // len(poses)
     width, height = camera.footprint_m
-    rows, cols = [], []
-    for roll in range(rolls):
-        cand = pose_ids * rolls + roll
-        up = candidates.ups[cand]
-        x = np.einsum("ij,ij->i", rel, np.cross(axis, up))
-        y = np.einsum("ij,ij->i", rel, up)
-        inside = (np.abs(x) <= (width / 2 - fov_margin_m) * scale) & (
-            np.abs(y) <= (height / 2 - fov_margin_m) * scale
-        )
-        rows.append(point_ids[inside])
-        cols.append(cand[inside])
-    row, col = np.concatenate(rows), np.concatenate(cols)
-    return csc_matrix((np.ones(len(row), bool), (row, col)), shape=(n, c))
+    indptr, point_ids = rectangle_columns(
+        pose_ids,
+        point_ids,
+        poses.positions,
+        poses.directions,
+        candidates.ups,
+        points,
+        half_width_m=width / 2 - fov_margin_m,
+        half_height_m=height / 2 - fov_margin_m,
+        standoff_m=camera.standoff_m,
+    )
+    return _columns(indptr, point_ids, n)
+
+
+def _columns(indptr: np.ndarray, rows: np.ndarray, n: int) -> csc_matrix:
+    """The (n × columns) boolean CSC matrix of columns ``indptr`` over sorted ``rows``."""
+    from scipy.sparse import csc_matrix
+
+    index = np.int32 if len(rows) < 2**31 else np.int64
+    matrix = csc_matrix(
+        (np.ones(len(rows), bool), rows.astype(index), indptr.astype(index)),
+        shape=(n, len(indptr) - 1),
+    )
+    matrix.has_sorted_indices = True
+    return matrix
 
 
 def normal_spread(
-    points: Points, normals: Vectors, anchors: np.ndarray, radius_m: float
+    points: Points, normals: Vectors, near: Neighbourhoods, radius_m: float
 ) -> np.ndarray:
-    """Largest angle (rad) between each anchor's normal and the normals within ``radius_m``."""
-    pairs = _reach_pairs(points, points[anchors], radius_m)
-    owner, near = _expand(pairs, np.arange(len(anchors)))
-    cos = np.einsum("ij,ij->i", normals[anchors][owner], normals[near])
-    least = np.ones(len(anchors))
-    np.minimum.at(least, owner, cos)
+    """Largest angle (rad) between each of ``near``'s sites' normal and the normals within
+    ``radius_m``."""
+    least = near.normal_stats(points, normals, radius_m)[1]
     return np.arccos(np.clip(least, -1.0, 1.0))

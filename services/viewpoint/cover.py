@@ -112,12 +112,13 @@ def solve_cover(
     *,
     prefer: np.ndarray | None = None,
     search_steps: int = 0,
+    search_chains: int = 1,
     seed: int = 0,
     ilp_seconds: float = 0.0,
 ) -> CoverResult:
-    """Greedy, pruning, then ``search_steps`` of `weighted_search` (seeded by ``seed``), then
-    (optionally) the ILP polish: a small selection covering every coverable point of
-    ``matrix``."""
+    """Greedy, pruning, then ``search_steps`` of `weighted_search` in ``search_chains`` chains
+    (seeded from ``seed``), then (optionally) the ILP polish: a small selection covering every
+    coverable point of ``matrix``."""
     matrix = matrix.tocsc()
     coverable = np.diff(matrix.tocsr().indptr) > 0
     greedy = greedy_cover(matrix, prefer=prefer)
@@ -126,7 +127,7 @@ def solve_cover(
     if search_steps > 0:
         from services.viewpoint.cover_kernels import weighted_search  # numba: loaded when used
 
-        best = weighted_search(matrix, best, steps=search_steps, seed=seed)
+        best = weighted_search(matrix, best, steps=search_steps, seed=seed, chains=search_chains)
         counts["searched"] = len(best)
     if ilp_seconds > 0:
         better = ilp_polish(matrix, best, time_limit_s=ilp_seconds)

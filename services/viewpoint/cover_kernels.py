@@ -83,10 +83,11 @@ def _greedy(
 
 
 def weighted_search(
-    matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int
+    matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int, chains: int = 1
 ) -> np.ndarray:
     """The smallest cover met in ``steps`` swaps of row-weighting local search from
-    ``selected``, sorted.
+    ``selected``, sorted; with ``chains`` > 1, the smallest of that many searches seeded apart,
+    run side by side (the kernel holds no GIL), ties to the lower chain.
 
     Whenever the current selection covers every coverable point it is recorded and its least
     useful view dropped. Each swap then drops the selected view losing the least weight and
@@ -101,22 +102,35 @@ def weighted_search(
     selected : (k,) int
         A cover of every coverable point to start from.
     steps : int
-        Swaps to try.
+        Swaps to try, per chain.
     seed : int
-        Seeds the choice of uncovered point.
+        Seeds the choice of uncovered point; chain k uses ``seed + k``.
+    chains : int
+        Independent searches; the result depends on their number, never on their timing.
     """
     cols = matrix.tocsc()
     rows = cols.tocsr()
-    best = _rwls(
+    arrays = (
         cols.indptr.astype(np.int64),
-        cols.indices.astype(np.int32),  # half the memory traffic of int64 on the hot loops
+        cols.indices.astype(np.int32),  # int32 throughout: half the cache of int64
         rows.indptr.astype(np.int64),
         rows.indices.astype(np.int32),
         np.asarray(selected, dtype=np.int64),
         int(steps),
-        np.uint64(seed & 0xFFFFFFFFFFFFFFFF),
     )
-    return np.sort(best)
+
+    def chain(k: int) -> np.ndarray:
+        return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))
+
+    if chains <= 1:
+        found = [chain(0)]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=chains) as pool:
+            found = list(pool.map(chain, range(chains)))
+    best = min(found, key=len)  # the first of the smallest
+    return np.sort(best).astype(np.int64)
 
 
 @njit(cache=True, nogil=True)
@@ -160,16 +174,16 @@ def _rwls(
 ) -> np.ndarray:
     """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix."""
     n, c = len(rp) - 1, len(cp) - 1
-    weight = np.ones(n, np.int64)
-    count = np.zeros(n, np.int64)  # selected views covering each point
+    weight = np.ones(n, np.int32)
+    count = np.zeros(n, np.int32)  # selected views covering each point
     owner = np.zeros(n, np.int64)  # sum of their indices: the one view where count == 1
     # unselected: weight it would newly cover; selected: minus the weight only it covers
-    score = (cp[1:] - cp[:-1]).astype(np.int64)
-    stamp = np.zeros(c, np.int64)
+    score = (cp[1:] - cp[:-1]).astype(np.int32)
+    stamp = np.zeros(c, np.int32)
     # the uncovered coverable points (index 0) and the selection (index 1), as sets: members,
     # then each element's slot among them (-1 when out)
-    uncovered = (np.empty(n, np.int64), np.full(n, -1, np.int64))
-    current = (np.empty(c, np.int64), np.full(c, -1, np.int64))
+    uncovered = (np.empty(n, np.int32), np.full(n, -1, np.int32))
+    current = (np.empty(c, np.int32), np.full(c, -1, np.int32))
     sizes = np.zeros(2, np.int64)  # members of uncovered, of current
     for p in range(n):
         if rp[p + 1] > rp[p]:

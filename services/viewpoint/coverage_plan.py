@@ -38,6 +38,7 @@ from common.types import Footprint, Points, Vectors
 from services.viewpoint.candidates import (
     Candidates,
     CandidateSettings,
+    Neighbourhoods,
     Poses,
     along,
     anchor_points,
@@ -45,6 +46,7 @@ from services.viewpoint.candidates import (
     coverage_matrix,
     mean_normals,
     normal_spread,
+    pair_reach,
     poses_at,
     refocus,
 )
@@ -78,11 +80,14 @@ class CoverSettings:
     dof_margin_m: float = 0.1e-3
     #: Planning margin on the incidence limit (rad).
     incidence_margin_rad: float = 0.01
-    #: Swaps of the row-weighting local search after greedy and pruning (`weighted_search`).
-    #: On the bench parts 5000 swaps reach within 1-2 views of 20000, in a quarter the time.
-    search_steps: int = 5000
+    #: Swaps of the row-weighting local search after greedy and pruning (`weighted_search`),
+    #: per chain. On the bench parts two chains of 3000 give the views one chain of 5000 does.
+    search_steps: int = 3000
     #: Swaps of the same search after each repair round, over the repaired rows.
     repair_search_steps: int = 1000
+    #: Searches run side by side, seeded apart, keeping the smallest cover (the search is
+    #: serial, so a second core would otherwise idle through it).
+    search_chains: int = 2
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
     #: Planning area (m²) per region shard: a part is split into about area / this regions.
@@ -199,6 +204,7 @@ def plan_region(
         matrix,
         prefer=tilt,
         search_steps=settings.search_steps,
+        search_chains=settings.search_chains,
         seed=search_seed,
         ilp_seconds=settings.ilp_seconds,
     )
@@ -232,7 +238,11 @@ def plan_region(
         selected = prune_redundant(rows, np.concatenate([selected, added]))
         if settings.repair_search_steps:
             selected = weighted_search(
-                rows, selected, steps=settings.repair_search_steps, seed=search_seed
+                rows,
+                selected,
+                steps=settings.repair_search_steps,
+                seed=search_seed,
+                chains=settings.search_chains,
             )
         counts[f"improved{round_}"] = len(selected)
     counts["final"] = len(selected)
@@ -312,17 +322,21 @@ def _candidates(
         "radius_m": camera.fov_radius_m - settings.fov_margin_m,
         "dof_margin_m": settings.dof_margin_m,
     }
-    target = (points[rows], normals[rows])
+    # one radius search serves the normal statistics and every pose test; anchors are sorted
+    # and distinct, so they are its sites in order
+    near = Neighbourhoods.around(points, anchors, pair_reach(camera, footprint))
     poses = poses_at(points, normals, anchors, camera)
     for radius in (reach / 2, reach):
-        mean = mean_normals(points, normals, anchors, radius)
+        mean = mean_normals(points, normals, near, radius)
         bent = np.einsum("ij,ij->i", mean, normals[anchors]) < math.cos(math.radians(cs.bend_deg))
         poses = poses.concat(along(points, normals, anchors[bent], mean[bent], camera))
-    poses = refocus(poses, points, points, normals, camera, **focus)
+    poses = refocus(poses, points, points, normals, camera, near=near, **focus)
     cand = candidate_views(poses, footprint, cs.rolls)
-    matrix = coverage_matrix(cand, points, *target, camera, caster, **planning)
+    matrix = _rows(
+        coverage_matrix(cand, points, points, normals, camera, caster, near=near, **planning), rows
+    )
 
-    spread = normal_spread(points, normals, anchors, reach)
+    spread = normal_spread(points, normals, near, reach)
     per_pose = np.asarray(matrix.getnnz(axis=0)).reshape(len(poses), -1).max(axis=1)
     normal_seen = per_pose[: len(anchors)]
     typical = np.median(normal_seen[may_tilt]) if may_tilt.any() else 0.0
@@ -340,12 +354,25 @@ def _candidates(
         azimuths=cs.azimuths,
     )
     extra = candidate_views(
-        refocus(tilted, points, points, normals, camera, **focus), footprint, cs.rolls
+        refocus(tilted, points, points, normals, camera, near=near, **focus), footprint, cs.rolls
     )
     matrix = hstack(
-        [matrix, coverage_matrix(extra, points, *target, camera, caster, **planning)]
+        [
+            matrix,
+            _rows(
+                coverage_matrix(
+                    extra, points, points, normals, camera, caster, near=near, **planning
+                ),
+                rows,
+            ),
+        ]
     ).tocsc()
     return _join(cand, extra), matrix
+
+
+def _rows(matrix: csc_matrix, rows: np.ndarray) -> csc_matrix:
+    """The ``rows`` of ``matrix`` (all of them, as they are, when that is every row)."""
+    return matrix if len(rows) == matrix.shape[0] else matrix[rows].tocsc()
 
 
 def _concat(parts: list[Candidates]) -> Candidates:
@@ -429,6 +456,6 @@ def blind_mask(
             + local[None, :, 2:3] * normals[sl, None, :]
         ).reshape(-1, 3)
         origin = np.repeat(points[sl], directions, axis=0) + ray * 2e-5
-        hit = caster.first_hit_distance(origin, ray).reshape(-1, directions)
-        blind[sl] = ~(hit > camera.standoff_m).any(axis=1)
+        blocked = caster.blocked(origin, ray * camera.standoff_m).reshape(-1, directions)
+        blind[sl] = blocked.all(axis=1)
     return blind

@@ -21,7 +21,14 @@ from numba import njit, prange
 # TBB that open3d ships; workqueue is the fallback every machine has
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
-__all__ = ["best_focus", "imaged_pairs", "radius_pairs", "sight_rays"]
+__all__ = [
+    "best_focus",
+    "imaged_pairs",
+    "neighbour_normals",
+    "radius_pairs",
+    "rectangle_columns",
+    "sight_rays",
+]
 
 
 def radius_pairs(
@@ -105,6 +112,75 @@ def _radius(
         _scan(i, points, sorted_keys, order, centres, origin, radius, shape, run)
         run.sort()
     return indptr, out
+
+
+def neighbour_normals(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    centres: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    radius_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per centre, the unit mean of the normals within ``radius_m`` and the least cosine
+    between its own normal and theirs, from CSR pairs of any radius at least that.
+
+    Parameters
+    ----------
+    indptr, near : CSR over the centres, as `radius_pairs` gives.
+    centres : (a,) int, the point index of each centre.
+    points, normals : (n, 3) float, the points the pairs index.
+    radius_m : float
+
+    Returns
+    -------
+    mean : (a, 3) float, unit; a centre's own normal where the normals cancel (a thin wall).
+    least_cos : (a,) float
+    """
+    return _normals(
+        indptr.astype(np.int64),
+        near.astype(np.int64),
+        centres.astype(np.int64),
+        points,
+        normals,
+        radius_m,
+    )
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _normals(
+    indptr: np.ndarray,
+    near: np.ndarray,
+    centres: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`neighbour_normals`, compiled."""
+    a = len(centres)
+    mean = np.empty((a, 3))
+    least = np.ones(a)
+    r_sq = radius * radius
+    for i in prange(a):
+        c = centres[i]
+        total = np.zeros(3)
+        for t in range(indptr[i], indptr[i + 1]):
+            p = near[t]
+            dist_sq = 0.0
+            cos = 0.0
+            for d in range(3):
+                delta = points[p, d] - points[c, d]
+                dist_sq += delta * delta
+                cos += normals[p, d] * normals[c, d]
+            if dist_sq > r_sq:
+                continue
+            for d in range(3):
+                total[d] += normals[p, d]
+            least[i] = min(least[i], cos)
+        length = math.sqrt(total[0] * total[0] + total[1] * total[1] + total[2] * total[2])
+        for d in range(3):
+            mean[i, d] = normals[c, d] if length < 1e-9 else total[d] / length
+    return mean, least
 
 
 def imaged_pairs(
@@ -358,22 +434,137 @@ def sight_rays(
     positions: np.ndarray,
     points: np.ndarray,
     start_m: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The line-of-sight ray of each (pose, point) pair, from the point toward the camera:
-    origins ``start_m`` off the point (clear of its own face), unit directions, and the
-    distance from the point to the camera."""
+    stop_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The line-of-sight segment of each (pose, point) pair, from the point toward the camera:
+    origins ``start_m`` off the point (clear of its own face), and the segment vectors, ending
+    ``stop_m`` short of the camera."""
     m = len(pose_ids)
     origins = np.empty((m, 3))
-    back = np.empty((m, 3))
-    dist = np.empty(m)
+    segments = np.empty((m, 3))
     for k in prange(m):
         i, p = pose_ids[k], point_ids[k]
         d0 = positions[i, 0] - points[p, 0]
         d1 = positions[i, 1] - points[p, 1]
         d2 = positions[i, 2] - points[p, 2]
         length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        dist[k] = length
-        back[k, 0], back[k, 1], back[k, 2] = d0 / length, d1 / length, d2 / length
+        keep = max(length - start_m - stop_m, 0.0) / length
+        for d, delta in enumerate((d0, d1, d2)):
+            origins[k, d] = points[p, d] + delta / length * start_m
+            segments[k, d] = delta * keep
+    return origins, segments
+
+
+def rectangle_columns(
+    pose_ids: np.ndarray,
+    point_ids: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    ups: np.ndarray,
+    points: np.ndarray,
+    *,
+    half_width_m: float,
+    half_height_m: float,
+    standoff_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which points of each pose's pairs fall inside each of its rolls' rectangular footprints:
+    CSC columns (indptr, point indices) over the candidates, candidate = pose · rolls + roll.
+
+    The pairs must be grouped by pose in increasing order (as `imaged_pairs` gives them); the
+    rectangle, of the given half sides at the focal plane, scales along the perspective cone.
+    ``ups`` holds each candidate's image-up, so there are ``len(ups) // poses`` rolls.
+    """
+    poses = len(positions)
+    starts = np.searchsorted(pose_ids, np.arange(poses + 1)).astype(np.int64)
+    return _rectangle(
+        starts,
+        point_ids,
+        positions,
+        directions,
+        ups,
+        points,
+        len(ups) // max(poses, 1),
+        half_width_m / standoff_m,
+        half_height_m / standoff_m,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _inside_of(
+    i: int,
+    j: int,
+    starts: np.ndarray,
+    point_ids: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    ups: np.ndarray,
+    points: np.ndarray,
+    tan_x: float,
+    tan_y: float,
+    out: np.ndarray,
+) -> int:
+    """The points of pose ``i``'s pairs inside candidate ``j``'s rectangle: written to ``out``
+    when it is long enough; the count in any case."""
+    axis, up = directions[i], ups[j]
+    right = np.empty(3)
+    right[0] = axis[1] * up[2] - axis[2] * up[1]
+    right[1] = axis[2] * up[0] - axis[0] * up[2]
+    right[2] = axis[0] * up[1] - axis[1] * up[0]
+    m = 0
+    for t in range(starts[i], starts[i + 1]):
+        p = point_ids[t]
+        depth = x = y = 0.0
         for d in range(3):
-            origins[k, d] = points[p, d] + back[k, d] * start_m
-    return origins, back, dist
+            rel = points[p, d] - positions[i, d]
+            depth += rel * axis[d]
+            x += rel * right[d]
+            y += rel * up[d]
+        if abs(x) <= tan_x * depth and abs(y) <= tan_y * depth:
+            if m < len(out):
+                out[m] = p
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _rectangle(
+    starts: np.ndarray,
+    point_ids: np.ndarray,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    ups: np.ndarray,
+    points: np.ndarray,
+    rolls: int,
+    tan_x: float,
+    tan_y: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`rectangle_columns`, compiled: a counting pass, then each candidate fills its column."""
+    poses = len(starts) - 1
+    counts = np.zeros(poses * rolls, np.int64)
+    empty = np.empty(0, np.int64)
+    for i in prange(poses):
+        for r in range(rolls):
+            j = i * rolls + r
+            counts[j] = _inside_of(
+                i, j, starts, point_ids, positions, directions, ups, points, tan_x, tan_y, empty
+            )
+    indptr = np.zeros(poses * rolls + 1, np.int64)
+    indptr[1:] = np.cumsum(counts)
+    out = np.empty(indptr[-1], np.int64)
+    for i in prange(poses):
+        for r in range(rolls):
+            j = i * rolls + r
+            _inside_of(
+                i,
+                j,
+                starts,
+                point_ids,
+                positions,
+                directions,
+                ups,
+                points,
+                tan_x,
+                tan_y,
+                out[indptr[j] : indptr[j + 1]],
+            )
+    return indptr, out

@@ -62,6 +62,15 @@ def test_line_of_sight_grazing_past_an_edge(caster):
     assert not caster.line_of_sight(np.array([[2.0, 0.0, 2.0]]), np.array([[0.0, 0.0, -0.5]]))[0]
 
 
+def test_blocked_segments_end_where_they_say(caster):
+    # from above the top face (z = 0.5) straight down: segments stopping short of it are clear,
+    # those reaching it or crossing the cube are blocked; sideways past the cube, clear
+    origins = np.tile([0.0, 0.0, 2.0], (4, 1))
+    segments = np.array([[0, 0, -1.49], [0, 0, -1.51], [0, 0, -4.0], [0.0, 3.0, 0.0]])
+    np.testing.assert_array_equal(caster.blocked(origins, segments), [False, True, True, False])
+    assert caster.blocked(np.empty((0, 3)), np.empty((0, 3))).shape == (0,)
+
+
 def test_hit_tolerance_decides_points_just_behind_a_face(caster):
     eye = np.array([[0.0, 0.0, 5.0]])
     below_top = 0.5 - 0.5 * HIT_TOLERANCE_M

@@ -59,6 +59,19 @@ def test_weighted_search_keeps_a_cover_and_never_grows_it_on_a_random_matrix():
     assert found.tolist() == weighted_search(m, start, steps=3000, seed=1).tolist()
 
 
+def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
+    rng = np.random.default_rng(6)
+    m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
+    m = sp.hstack([m, sp.identity(300, format="csc", dtype=bool)]).tocsc()
+    m.sort_indices()
+    start = greedy_cover(m)
+    single = [weighted_search(m, start, steps=200, seed=7 + k) for k in range(3)]
+    assert len(min(single, key=len)) < len(single[0])  # here a later chain does better
+    chained = weighted_search(m, start, steps=200, seed=7, chains=3)
+    assert chained.tolist() == min(single, key=len).tolist()
+    assert chained.tolist() == weighted_search(m, start, steps=200, seed=7, chains=3).tolist()
+
+
 def test_regions_shard_the_cover_and_the_merge_keeps_it_complete():
     mesh = bundled_parts()["cylinder"].load()
     whole = _cover(mesh)

@@ -11,9 +11,20 @@ import pytest
 from scipy.spatial import cKDTree
 
 from common.camera import CameraModel
+from common.coverage import imaged_pairs as checked_pairs
 from common.imaging import view_masks
+from common.raycast import RayCaster
 from common.sampling import poisson_disk_sample
-from services.viewpoint.candidates import anchor_points, poses_at, refocus
+from services.viewpoint.candidates import (
+    Neighbourhoods,
+    anchor_points,
+    candidate_views,
+    coverage_matrix,
+    mean_normals,
+    normal_spread,
+    poses_at,
+    refocus,
+)
 from services.viewpoint.view_pairs import imaged_pairs, radius_pairs
 from vantage.parts import bundled_parts
 
@@ -31,6 +42,27 @@ def test_radius_pairs_match_a_kd_tree_on_a_real_sample():
         assert near[indptr[i] : indptr[i + 1]].tolist() == sorted(e)
     empty_ptr, empty = radius_pairs(sample.points[:0], centres, 6e-3)
     assert len(empty) == 0 and empty_ptr.tolist() == [0] * (len(centres) + 1)
+
+
+def test_neighbourhood_normals_match_a_brute_force_over_a_kd_tree():
+    sample = poisson_disk_sample(bundled_parts()["t_stiffener"].load(), 2e6, seed=3)
+    points, normals = sample.points, sample.normals
+    anchors = anchor_points(points, 2e-3, seed=0)
+    near = Neighbourhoods.around(points, anchors, 8e-3)
+    mean, spread = (
+        mean_normals(points, normals, near, 5e-3),
+        normal_spread(points, normals, near, 5e-3),
+    )
+    for i, ball in enumerate(cKDTree(points).query_ball_point(points[anchors], 5e-3)):
+        total = normals[ball].sum(axis=0)
+        np.testing.assert_allclose(mean[i], total / np.linalg.norm(total), atol=1e-9)
+        least = np.clip(normals[ball] @ normals[anchors[i]], -1, 1).min()
+        assert spread[i] == pytest.approx(np.arccos(least), abs=1e-6)
+    assert (spread > math.radians(45)).any()  # the web meets the flange: a real test
+    with pytest.raises(ValueError, match="cannot answer"):
+        mean_normals(points, normals, near, 9e-3)
+    with pytest.raises(ValueError, match="not built for"):
+        near.rows(np.array([anchors[0] + 1 if anchors[1] != anchors[0] + 1 else anchors[0] - 1]))
 
 
 def test_imaged_pairs_agree_with_view_masks_on_a_real_part():
@@ -62,6 +94,47 @@ def test_imaged_pairs_agree_with_view_masks_on_a_real_part():
     assert expected.sum() > 10 * len(poses)  # a real test: many pairs
     # float rounding may flip a pair exactly on a limit, nothing more
     assert np.count_nonzero(found != expected) <= 1e-4 * expected.sum()
+
+
+@pytest.mark.parametrize("footprint", ["circle", "square"])
+def test_coverage_matrix_equals_the_independent_check_on_an_occluding_part(footprint):
+    # the T-stiffener's web hides part of its flange from tilted views: line of sight counts
+    mesh = bundled_parts()["t_stiffener"].load()
+    sample = poisson_disk_sample(mesh, 1e6, seed=2)
+    points, normals = sample.points, sample.normals
+    anchors = anchor_points(points, 4e-3, seed=0)
+    poses = poses_at(points, normals, anchors, CAM, tilts_rad=(math.radians(40),), azimuths=3)
+    cand = candidate_views(poses, footprint, rolls=2)
+    caster = RayCaster.for_mesh(mesh)
+    matrix = coverage_matrix(
+        cand, points, points, normals, CAM, caster, max_incidence_rad=MAX_INC, footprint=footprint
+    ).tocoo()
+    found = set(zip(matrix.col.tolist(), matrix.row.tolist(), strict=True))
+    views, near = checked_pairs(
+        cand.positions,
+        cand.directions,
+        points,
+        normals,
+        CAM,
+        caster,
+        max_incidence_rad=MAX_INC,
+        footprint=footprint,
+        ups=cand.ups,
+    )
+    expected = set(zip(views.tolist(), near.tolist(), strict=True))
+    unoccluded = view_masks(
+        cand.positions,
+        cand.directions,
+        points,
+        normals,
+        CAM,
+        max_incidence_rad=MAX_INC,
+        footprint=footprint,
+        ups=cand.ups,
+    ).imaged.sum()
+    assert len(expected) > 10 * len(cand) and len(expected) < 0.98 * unoccluded  # occlusion bites
+    # float rounding may flip a pair exactly on a limit, nothing more
+    assert len(found ^ expected) <= 1e-4 * len(expected)
 
 
 def test_refocus_centres_the_band_on_a_cylinder_s_depth_range():
