@@ -8,9 +8,10 @@ square footprint each pose is offered at a few rolls; a roll moves nothing but t
 orientation, so the depth, incidence and line-of-sight tests are shared by the rolls of a pose.
 
 The coverage matrix has a row per point and a column per candidate. Only pairs that can interact
-are ever tested: an imaged point lies within the FOV cone and the DOF band, so within a sphere of
-``reach`` around the focal point; a uniform grid (`services.viewpoint.view_pairs`) finds those
-pairs for all anchors at once, and compiled loops test them.
+are ever tested: an imaged point lies within the FOV cone and the DOF band, so within
+`pair_reach` of the anchor; a uniform grid (`services.viewpoint.view_pairs`) finds those
+`Neighbourhoods` for all anchors at once, once per region, and compiled loops test them. Line of
+sight is one batch of any-hit ray queries.
 """
 
 from __future__ import annotations
@@ -287,12 +288,16 @@ class Neighbourhoods:
     radius_m: float
 
     @classmethod
-    def around(cls, points: Points, sites: np.ndarray, radius_m: float) -> Neighbourhoods:
-        """The points within ``radius_m`` of each of ``sites`` (indices into ``points``)."""
+    def around(
+        cls, points: Points, sites: np.ndarray, radius_m: float, *, of: Points | None = None
+    ) -> Neighbourhoods:
+        """The ``points`` within ``radius_m`` of each of ``sites``, indices into ``of`` (by
+        default ``points`` itself)."""
         from services.viewpoint.view_pairs import radius_pairs
 
         sites = np.unique(sites)
-        indptr, near = radius_pairs(points, points[sites], radius_m * (1 + 1e-9))
+        centres = (points if of is None else of)[sites]
+        indptr, near = radius_pairs(points, centres, radius_m * (1 + 1e-9))
         return cls(sites, indptr, near, radius_m)
 
     def rows(self, sites: np.ndarray) -> np.ndarray:
@@ -332,11 +337,7 @@ def _wide_enough(
         if near.radius_m < reach * (1 - 1e-9):
             raise ValueError(f"neighbourhoods of {near.radius_m} m cannot answer {reach} m")
         return near
-    from services.viewpoint.view_pairs import radius_pairs
-
-    used = np.unique(anchors)
-    indptr, pairs = radius_pairs(points, sites[used], reach * (1 + 1e-9))
-    return Neighbourhoods(used, indptr, pairs, reach)
+    return Neighbourhoods.around(points, anchors, reach, of=sites)
 
 
 def coverage_matrix(
