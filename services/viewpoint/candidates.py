@@ -423,6 +423,7 @@ def coverage_matrix(
     indptr, point_ids = rectangle_columns(
         pose_ids,
         point_ids,
+        candidates.pose,
         poses.positions,
         poses.directions,
         candidates.ups,

@@ -286,7 +286,7 @@ def _passes(
 
 
 @njit(cache=True, nogil=True)
-def _imaged_of(
+def _in_band(
     i: int,
     indptr: np.ndarray,
     near: np.ndarray,
@@ -296,13 +296,15 @@ def _imaged_of(
     points: np.ndarray,
     normals: np.ndarray,
     standoff: float,
-    half_band: float,
+    band: float,
     cos_inc: float,
     radius: float,
     out: np.ndarray,
+    out_depths: np.ndarray,
 ) -> int:
-    """The points pose ``i`` images: written to ``out`` when it is long enough; the count in
-    any case."""
+    """The points of pose ``i``'s pairs that pass incidence and footprint at a depth within
+    ``band`` of the stand-off: each written to ``out`` and its depth offset to ``out_depths``
+    when they are long enough; the count in any case."""
     rel = np.empty(3)
     a = site_of_pose[i]
     m = 0
@@ -311,10 +313,12 @@ def _imaged_of(
         for d in range(3):
             rel[d] = points[p, d] - positions[i, d]
         depth = _passes(rel, directions[i], normals[p], cos_inc, radius, standoff)
-        if math.isnan(depth) or abs(depth - standoff) > half_band:
+        if math.isnan(depth) or abs(depth - standoff) > band:
             continue
         if m < len(out):
             out[m] = p
+        if m < len(out_depths):
+            out_depths[m] = depth - standoff
         m += 1
     return m
 
@@ -336,44 +340,18 @@ def _imaged(
     """`imaged_pairs`, compiled: a counting pass, then each pose fills its own run."""
     poses = len(site_of_pose)
     counts = np.zeros(poses, np.int64)
-    empty = np.empty(0, np.int64)
+    empty, no_depths = np.empty(0, np.int64), np.empty(0)
+    args = (indptr, near, site_of_pose, positions, directions, points, normals)
+    args = (*args, standoff, half_band, cos_inc, radius)
     for i in prange(poses):
-        counts[i] = _imaged_of(
-            i,
-            indptr,
-            near,
-            site_of_pose,
-            positions,
-            directions,
-            points,
-            normals,
-            standoff,
-            half_band,
-            cos_inc,
-            radius,
-            empty,
-        )
+        counts[i] = _in_band(i, *args, empty, no_depths)
     starts = np.zeros(poses + 1, np.int64)
     starts[1:] = np.cumsum(counts)
     pose_out = np.empty(starts[-1], np.int64)
     point_out = np.empty(starts[-1], np.int64)
     for i in prange(poses):
         pose_out[starts[i] : starts[i + 1]] = i
-        _imaged_of(
-            i,
-            indptr,
-            near,
-            site_of_pose,
-            positions,
-            directions,
-            points,
-            normals,
-            standoff,
-            half_band,
-            cos_inc,
-            radius,
-            point_out[starts[i] : starts[i + 1]],
-        )
+        _in_band(i, *args, point_out[starts[i] : starts[i + 1]], no_depths)
     return pose_out, point_out
 
 
@@ -394,19 +372,12 @@ def _focus(
 ) -> np.ndarray:
     """`best_focus`, compiled."""
     shifts = np.zeros(len(site_of_pose))
+    args = (indptr, near, site_of_pose, positions, directions, points, normals)
+    args = (*args, standoff, half_band + max_shift, cos_inc, radius)
     for i in prange(len(site_of_pose)):
-        rel = np.empty(3)
         a = site_of_pose[i]
         depths = np.empty(indptr[a + 1] - indptr[a])
-        m = 0
-        for t in range(indptr[a], indptr[a + 1]):
-            p = near[t]
-            for d in range(3):
-                rel[d] = points[p, d] - positions[i, d]
-            depth = _passes(rel, directions[i], normals[p], cos_inc, radius, standoff)
-            if not math.isnan(depth) and abs(depth - standoff) <= half_band + max_shift:
-                depths[m] = depth - standoff
-                m += 1
+        m = _in_band(i, *args, np.empty(len(depths), np.int64), depths)
         if m == 0:
             continue
         depths = np.sort(depths[:m])
@@ -458,6 +429,7 @@ def sight_rays(
 def rectangle_columns(
     pose_ids: np.ndarray,
     point_ids: np.ndarray,
+    candidate_pose: np.ndarray,
     positions: np.ndarray,
     directions: np.ndarray,
     ups: np.ndarray,
@@ -467,23 +439,22 @@ def rectangle_columns(
     half_height_m: float,
     standoff_m: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Which points of each pose's pairs fall inside each of its rolls' rectangular footprints:
-    CSC columns (indptr, point indices) over the candidates, candidate = pose · rolls + roll.
+    """Which points of its pose's pairs fall inside each candidate's rectangular footprint:
+    CSC columns (indptr, point indices) over the candidates.
 
-    The pairs must be grouped by pose in increasing order (as `imaged_pairs` gives them); the
-    rectangle, of the given half sides at the focal plane, scales along the perspective cone.
-    ``ups`` holds each candidate's image-up, so there are ``len(ups) // poses`` rolls.
+    The pairs must be grouped by pose in increasing order (as `imaged_pairs` gives them);
+    candidate ``j`` is pose ``candidate_pose[j]`` with image-up ``ups[j]``. The rectangle, of
+    the given half sides at the focal plane, scales along the perspective cone.
     """
-    poses = len(positions)
-    starts = np.searchsorted(pose_ids, np.arange(poses + 1)).astype(np.int64)
+    starts = np.searchsorted(pose_ids, np.arange(len(positions) + 1)).astype(np.int64)
     return _rectangle(
         starts,
         point_ids,
+        candidate_pose.astype(np.int64),
         positions,
         directions,
         ups,
         points,
-        len(ups) // max(poses, 1),
         half_width_m / standoff_m,
         half_height_m / standoff_m,
     )
@@ -530,41 +501,24 @@ def _inside_of(
 def _rectangle(
     starts: np.ndarray,
     point_ids: np.ndarray,
+    candidate_pose: np.ndarray,
     positions: np.ndarray,
     directions: np.ndarray,
     ups: np.ndarray,
     points: np.ndarray,
-    rolls: int,
     tan_x: float,
     tan_y: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`rectangle_columns`, compiled: a counting pass, then each candidate fills its column."""
-    poses = len(starts) - 1
-    counts = np.zeros(poses * rolls, np.int64)
+    c = len(candidate_pose)
+    counts = np.zeros(c, np.int64)
     empty = np.empty(0, np.int64)
-    for i in prange(poses):
-        for r in range(rolls):
-            j = i * rolls + r
-            counts[j] = _inside_of(
-                i, j, starts, point_ids, positions, directions, ups, points, tan_x, tan_y, empty
-            )
-    indptr = np.zeros(poses * rolls + 1, np.int64)
+    args = (starts, point_ids, positions, directions, ups, points, tan_x, tan_y)
+    for j in prange(c):
+        counts[j] = _inside_of(candidate_pose[j], j, *args, empty)
+    indptr = np.zeros(c + 1, np.int64)
     indptr[1:] = np.cumsum(counts)
     out = np.empty(indptr[-1], np.int64)
-    for i in prange(poses):
-        for r in range(rolls):
-            j = i * rolls + r
-            _inside_of(
-                i,
-                j,
-                starts,
-                point_ids,
-                positions,
-                directions,
-                ups,
-                points,
-                tan_x,
-                tan_y,
-                out[indptr[j] : indptr[j + 1]],
-            )
+    for j in prange(c):
+        _inside_of(candidate_pose[j], j, *args, out[indptr[j] : indptr[j + 1]])
     return indptr, out
