@@ -307,6 +307,18 @@ class Neighbourhoods:
             raise ValueError("a pose looks at an anchor these neighbourhoods were not built for")
         return rows
 
+    def restricted(self, rows: np.ndarray, n: int) -> Neighbourhoods:
+        """The same neighbourhoods over the points ``rows`` only (sorted indices among ``n``),
+        renumbered as positions in ``rows``: for the pose tests of a region's points."""
+        position = np.full(n, -1, np.int64)
+        position[rows] = np.arange(len(rows))
+        kept = position[self.points]
+        keep = kept >= 0
+        site_of_pair = np.repeat(np.arange(len(self.sites)), np.diff(self.indptr))
+        indptr = np.zeros(len(self.sites) + 1, np.int64)
+        indptr[1:] = np.cumsum(np.bincount(site_of_pair[keep], minlength=len(self.sites)))
+        return Neighbourhoods(self.sites, indptr, kept[keep], self.radius_m)
+
     def normal_stats(
         self, points: Points, normals: Vectors, radius_m: float
     ) -> tuple[Vectors, np.ndarray]:

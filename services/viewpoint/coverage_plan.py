@@ -325,6 +325,8 @@ def _candidates(
     # one radius search serves the normal statistics and every pose test; anchors are sorted
     # and distinct, so they are its sites in order
     near = Neighbourhoods.around(points, anchors, pair_reach(camera, footprint))
+    target = (points[rows], normals[rows])
+    near_rows = near if len(rows) == len(points) else near.restricted(rows, len(points))
     poses = poses_at(points, normals, anchors, camera)
     for radius in (reach / 2, reach):
         mean = mean_normals(points, normals, near, radius)
@@ -332,9 +334,7 @@ def _candidates(
         poses = poses.concat(along(points, normals, anchors[bent], mean[bent], camera))
     poses = refocus(poses, points, points, normals, camera, near=near, **focus)
     cand = candidate_views(poses, footprint, cs.rolls)
-    matrix = _rows(
-        coverage_matrix(cand, points, points, normals, camera, caster, near=near, **planning), rows
-    )
+    matrix = coverage_matrix(cand, points, *target, camera, caster, near=near_rows, **planning)
 
     spread = normal_spread(points, normals, near, reach)
     per_pose = np.asarray(matrix.getnnz(axis=0)).reshape(len(poses), -1).max(axis=1)
@@ -356,23 +356,11 @@ def _candidates(
     extra = candidate_views(
         refocus(tilted, points, points, normals, camera, near=near, **focus), footprint, cs.rolls
     )
-    matrix = hstack(
-        [
-            matrix,
-            _rows(
-                coverage_matrix(
-                    extra, points, points, normals, camera, caster, near=near, **planning
-                ),
-                rows,
-            ),
-        ]
-    ).tocsc()
+    extra_matrix = coverage_matrix(
+        extra, points, *target, camera, caster, near=near_rows, **planning
+    )
+    matrix = hstack([matrix, extra_matrix]).tocsc()
     return _join(cand, extra), matrix
-
-
-def _rows(matrix: csc_matrix, rows: np.ndarray) -> csc_matrix:
-    """The ``rows`` of ``matrix`` (all of them, as they are, when that is every row)."""
-    return matrix if len(rows) == matrix.shape[0] else matrix[rows].tocsc()
 
 
 def _concat(parts: list[Candidates]) -> Candidates:

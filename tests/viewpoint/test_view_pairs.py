@@ -59,6 +59,12 @@ def test_neighbourhood_normals_match_a_brute_force_over_a_kd_tree():
         least = np.clip(normals[ball] @ normals[anchors[i]], -1, 1).min()
         assert spread[i] == pytest.approx(np.arccos(least), abs=1e-6)
     assert (spread > math.radians(45)).any()  # the web meets the flange: a real test
+    # over a region's points only, renumbered within it
+    rows = np.flatnonzero(points[:, 0] < np.median(points[:, 0]))
+    part = near.restricted(rows, len(points))
+    region_tree = cKDTree(points[rows])
+    for i, ball in enumerate(region_tree.query_ball_point(points[near.sites], 8e-3)):
+        assert part.points[part.indptr[i] : part.indptr[i + 1]].tolist() == sorted(ball)
     with pytest.raises(ValueError, match="cannot answer"):
         mean_normals(points, normals, near, 9e-3)
     with pytest.raises(ValueError, match="not built for"):
