@@ -53,6 +53,7 @@ from services.viewpoint.regions import Regions, assign_regions, traversal_order
 __all__ = [
     "COVER_STAGES",
     "STAGES",
+    "CoverSplit",
     "Finished",
     "PlanRun",
     "cover_check_sample",
@@ -60,6 +61,7 @@ __all__ = [
     "cover_region_count",
     "cover_sample_stage",
     "cover_shard_stage",
+    "cover_split",
     "cover_stage",
     "finish_cover",
     "finish_stage",
@@ -311,6 +313,28 @@ def cover_check_sample(mesh: InspectionMesh, settings: PlanSettings) -> SurfaceS
     )
 
 
+@dataclass(frozen=True)
+class CoverSplit:
+    """The cover method's check sample and the region of every planning and check point: the
+    same on every worker, so a process running several shards computes it once."""
+
+    check: SurfaceSample
+    labels: np.ndarray  # (n,) region of each planning point
+    check_labels: np.ndarray  # (m,) region of each check point
+
+
+def cover_split(mesh: InspectionMesh, sample: SurfaceSample, settings: PlanSettings) -> CoverSplit:
+    """The check sample and the regions (`region_labels`) of this part and sample."""
+    check = cover_check_sample(mesh, settings)
+    labels, check_labels = region_labels(
+        sample.points,
+        check.points,
+        cover_region_count(mesh, settings),
+        seed=derive_seed(settings.seed, _ANCHORS),
+    )
+    return CoverSplit(check, labels, check_labels)
+
+
 def cover_shard_stage(
     mesh: InspectionMesh,
     caster: RayCaster,
@@ -318,26 +342,26 @@ def cover_shard_stage(
     region: int,
     camera: CameraModel,
     settings: PlanSettings,
+    *,
+    split: CoverSplit | None = None,
 ) -> RegionCover:
     """Stage "cover", one shard: the views of region ``region`` (candidates, coverage matrix,
-    set cover and repair; `services.viewpoint.coverage_plan.plan_region`)."""
-    check = cover_check_sample(mesh, settings)
-    seed = derive_seed(settings.seed, _ANCHORS)
-    labels, check_labels = region_labels(
-        sample.points, check.points, cover_region_count(mesh, settings), seed=seed
-    )
-    mine = check_labels == region
+    set cover and repair; `services.viewpoint.coverage_plan.plan_region`). ``split``, when
+    given, is `cover_split` of the same inputs."""
+    if split is None:
+        split = cover_split(mesh, sample, settings)
+    mine = split.check_labels == region
     return plan_region(
         sample.points,
         sample.normals,
-        labels,
+        split.labels,
         region,
-        check.points[mine],
-        check.normals[mine],
+        split.check.points[mine],
+        split.check.normals[mine],
         camera,
         caster,
         cover_settings(settings),
-        seed=seed,
+        seed=derive_seed(settings.seed, _ANCHORS),
     )
 
 
@@ -348,9 +372,13 @@ def cover_merge_stage(
     covers: list[RegionCover],
     camera: CameraModel,
     settings: PlanSettings,
+    *,
+    check: SurfaceSample | None = None,
 ) -> CoverPlan:
-    """The regions' views joined, the doubles along their boundaries pruned."""
-    check = cover_check_sample(mesh, settings)
+    """The regions' views joined, the doubles along their boundaries pruned. ``check``, when
+    given, is `cover_check_sample` of the same inputs."""
+    if check is None:
+        check = cover_check_sample(mesh, settings)
     return merge_regions(
         sample.points,
         sample.normals,
@@ -372,11 +400,12 @@ def cover_stage(
 ) -> CoverPlan:
     """Stage "cover" in process: every region shard in turn (their compiled kernels use every
     core), then the merge; the cluster runs the same shards as tasks on many workers."""
+    split = cover_split(mesh, sample, settings)
     covers = [
-        cover_shard_stage(mesh, caster, sample, region, camera, settings)
+        cover_shard_stage(mesh, caster, sample, region, camera, settings, split=split)
         for region in range(cover_region_count(mesh, settings))
     ]
-    return cover_merge_stage(mesh, caster, sample, covers, camera, settings)
+    return cover_merge_stage(mesh, caster, sample, covers, camera, settings, check=split.check)
 
 
 @dataclass
