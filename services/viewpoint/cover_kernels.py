@@ -164,6 +164,10 @@ def _pick(members: np.ndarray, size: int, skip: int, score: np.ndarray, stamp: n
     return best
 
 
+_ONE = np.int64(1) << 32  # one uncovered point in a packed gain
+_HALF = np.int64(1) << 31
+
+
 @njit(cache=True, nogil=True)
 def _rwls(
     cp: np.ndarray,
@@ -174,13 +178,23 @@ def _rwls(
     steps: int,
     seed: np.uint64,
 ) -> np.ndarray:
-    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix."""
+    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix.
+
+    Weights grow lazily: an uncovered point weighs its weight when uncovered plus the swaps
+    since (``weight - since + clock``), so an unselected candidate's gain is the sum of
+    ``weight - since`` over its uncovered points plus their count times the clock. Both sums
+    change only where a point changes state, so no swap walks every uncovered point's
+    candidates to weigh it up (15-20 % of a swap on the square footprint's matrices).
+    """
     n, c = len(rp) - 1, len(cp) - 1
-    weight = np.ones(n, np.int32)
+    weight = np.ones(n, np.int32)  # covered: its weight; uncovered: its weight when uncovered
+    since = np.zeros(n, np.int32)  # uncovered: the clock when it was uncovered
     count = np.zeros(n, np.int32)  # selected views covering each point
     owner = np.zeros(n, np.int64)  # sum of their indices: the one view where count == 1
-    # unselected: weight it would newly cover; selected: minus the weight only it covers
-    score = (cp[1:] - cp[:-1]).astype(np.int32)
+    # selected: minus the weight only it covers; unselected: its gain, refreshed when needed
+    score = np.zeros(c, np.int32)
+    # unselected, over its uncovered points: their count · 2³² + the sum of weight - since
+    gain = np.zeros(c, np.int64)
     stamp = np.zeros(c, np.int32)
     # the uncovered coverable points (index 0) and the selection (index 1), as sets: members,
     # then each element's slot among them (-1 when out)
@@ -190,9 +204,15 @@ def _rwls(
     for p in range(n):
         if rp[p + 1] > rp[p]:
             _insert(uncovered, sizes, 0, p)
-    state = np.array([seed], np.uint64)
+    for j in range(c):
+        gain[j] = (cp[j + 1] - cp[j]) * (_ONE + 1)
+    rng = np.array([seed], np.uint64)
+    matrix = (cp, ci, rp, ri)
+    state = (weight, since, count, owner, score, gain)
+    sets = (uncovered, current, sizes)
+    clock = 0
     for j in start:
-        _add(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+        _add(j, matrix, state, clock, sets)
 
     best = current[0][: sizes[1]].copy()
     added = -1
@@ -200,21 +220,20 @@ def _rwls(
         while sizes[0] == 0:  # a cover: record it, then drop its least useful view
             best = current[0][: sizes[1]].copy()
             j = _pick(current[0], sizes[1], -1, score, stamp)
-            _drop(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+            _drop(j, matrix, state, clock, sets)
             stamp[j] = step
         j = _pick(current[0], sizes[1], added, score, stamp)
-        _drop(j, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+        _drop(j, matrix, state, clock, sets)
         stamp[j] = step
-        e = uncovered[0][_next(state) % np.uint64(sizes[0])]
+        e = uncovered[0][_next(rng) % np.uint64(sizes[0])]
         row = ri[rp[e] : rp[e + 1]]
+        for k in row:
+            uncov = (gain[k] + _HALF) >> 32
+            score[k] = gain[k] - (uncov << 32) + uncov * clock
         added = _pick(row, len(row), j, score, stamp)
-        _add(added, cp, ci, rp, ri, weight, count, owner, score, uncovered, current, sizes)
+        _add(added, matrix, state, clock, sets)
         stamp[added] = step
-        for i in range(sizes[0]):  # harder points weigh more
-            p = uncovered[0][i]
-            weight[p] += 1
-            for u in range(rp[p], rp[p + 1]):
-                score[ri[u]] += 1
+        clock += 1  # every point left uncovered weighs one more
     if sizes[0] == 0 and sizes[1] < len(best):
         best = current[0][: sizes[1]].copy()
     return best
@@ -240,28 +259,21 @@ def _remove(members: tuple, sizes: np.ndarray, which: int, x: int) -> None:
 
 
 @njit(cache=True, nogil=True)
-def _add(
-    j: int,
-    cp: np.ndarray,
-    ci: np.ndarray,
-    rp: np.ndarray,
-    ri: np.ndarray,
-    weight: np.ndarray,
-    count: np.ndarray,
-    owner: np.ndarray,
-    score: np.ndarray,
-    uncovered: tuple,
-    current: tuple,
-    sizes: np.ndarray,
-) -> None:
-    """Select view ``j``: its newly covered points are no gain to anyone now, and the points it
-    shares with a sole view are no longer that view's alone."""
+def _add(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
+    """Select view ``j``: its newly covered points, their weight now fixed, are no gain to
+    anyone, and the points it shares with a sole view are no longer that view's alone."""
+    cp, ci, rp, ri = matrix
+    weight, since, count, owner, score, gain = state
+    uncovered, current, sizes = sets
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         if count[p] == 0:
             _remove(uncovered, sizes, 0, p)
+            lazy = weight[p] - since[p]
+            weight[p] = lazy + clock
+            lazy += _ONE
             for u in range(rp[p], rp[p + 1]):
-                score[ri[u]] -= weight[p]
+                gain[ri[u]] -= lazy
         elif count[p] == 1:
             score[owner[p]] += weight[p]
         count[p] += 1
@@ -275,33 +287,25 @@ def _add(
 
 
 @njit(cache=True, nogil=True)
-def _drop(
-    j: int,
-    cp: np.ndarray,
-    ci: np.ndarray,
-    rp: np.ndarray,
-    ri: np.ndarray,
-    weight: np.ndarray,
-    count: np.ndarray,
-    owner: np.ndarray,
-    score: np.ndarray,
-    uncovered: tuple,
-    current: tuple,
-    sizes: np.ndarray,
-) -> None:
-    """Unselect view ``j``: points it alone covered are uncovered and gain every candidate
-    covering them their weight; points now covered once become their sole view's."""
+def _drop(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
+    """Unselect view ``j``: points it alone covered are uncovered and add their weight to the
+    gain of every candidate covering them; points now covered once become their sole view's."""
+    cp, ci, rp, ri = matrix
+    weight, since, count, owner, score, gain = state
+    uncovered, current, sizes = sets
     _remove(current, sizes, 1, j)
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         count[p] -= 1
         owner[p] -= j
-    score[j] = 0
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         if count[p] == 0:
             _insert(uncovered, sizes, 0, p)
+            since[p] = clock
+            lazy = weight[p] - clock
+            lazy += _ONE
             for u in range(rp[p], rp[p + 1]):
-                score[ri[u]] += weight[p]
+                gain[ri[u]] += lazy
         elif count[p] == 1:
             score[owner[p]] -= weight[p]

@@ -59,6 +59,106 @@ def test_weighted_search_keeps_a_cover_and_never_grows_it_on_a_random_matrix():
     assert found.tolist() == weighted_search(m, start, steps=3000, seed=1).tolist()
 
 
+def _splitmix(state: list[int]) -> int:
+    mask = (1 << 64) - 1
+    state[0] = (state[0] + 0x9E3779B97F4A7C15) & mask
+    z = state[0]
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+    return z ^ (z >> 31)
+
+
+def _eager_search(m: sp.csc_matrix, start: np.ndarray, steps: int, seed: int) -> list[int]:
+    """The search as `weighted_search` documents it, in plain Python, weighing every uncovered
+    point up after each swap and scoring from scratch: the reference for its lazy weights."""
+    dense = m.toarray()
+    n, c = dense.shape
+    weight = np.ones(n, np.int64)
+    coverable = dense.any(axis=1)
+    stamp = np.zeros(c, np.int64)
+    chosen: set[int] = set()
+    state = [seed]
+    # the kernel's sets swap the last member into a removed one's slot: the uncovered point
+    # drawn depends on that order, so keep it the same way
+    order = [p for p in range(n) if coverable[p]]
+
+    def count():
+        return dense[:, sorted(chosen)].sum(axis=1) if chosen else np.zeros(n, int)
+
+    def remove(members, x):
+        i = members.index(x)
+        members[i] = members[-1]
+        members.pop()
+
+    def sync(before, after):  # points newly uncovered join at the end, covered ones leave
+        for p in np.flatnonzero((before == 0) & (after > 0) & coverable):
+            remove(order, int(p))
+        for p in np.flatnonzero((before > 0) & (after == 0) & coverable):
+            order.append(int(p))
+
+    def score(j, cnt):
+        col = dense[:, j]
+        if j in chosen:
+            return -int(weight[col & (cnt == 1)].sum())
+        return int(weight[col & (cnt == 0) & coverable].sum())
+
+    def pick(members, skip, cnt):
+        pool = [j for j in members if j != skip] or list(members)
+        return max(pool, key=lambda j: (score(j, cnt), -stamp[j], -j))
+
+    members: list[int] = []
+    cnt = np.zeros(n, int)
+    for j in start:
+        before = cnt
+        chosen.add(int(j))
+        members.append(int(j))
+        cnt = count()
+        sync(before, cnt)
+    best = list(members)
+    added = -1
+    for step in range(steps):
+        while not order:
+            best = list(members)
+            j = pick(members, -1, cnt)
+            chosen.discard(j)
+            remove(members, j)
+            before, cnt = cnt, count()
+            sync(before, cnt)
+            stamp[j] = step
+        j = pick(members, added, cnt)
+        chosen.discard(j)
+        remove(members, j)
+        before, cnt = cnt, count()
+        sync(before, cnt)
+        stamp[j] = step
+        e = order[_splitmix(state) % len(order)]
+        added = pick([int(k) for k in np.flatnonzero(dense[e])], j, cnt)
+        chosen.add(added)
+        members.append(added)
+        before, cnt = cnt, count()
+        sync(before, cnt)
+        stamp[added] = step
+        weight[(cnt == 0) & coverable] += 1
+    if not order and len(members) < len(best):
+        best = list(members)
+    return sorted(best)
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_weighted_search_weighs_lazily_exactly_as_the_eager_search_does(seed):
+    rng = np.random.default_rng(seed)
+    m = sp.random(120, 40, density=0.08, random_state=rng, format="csc").astype(bool)
+    m = sp.hstack([m, sp.identity(120, format="csc", dtype=bool)]).tocsc()
+    m = m[np.flatnonzero(rng.random(120) > 0.05)]  # leave some columns empty
+    m = sp.vstack([m, sp.csr_matrix((3, m.shape[1]), dtype=bool)]).tocsc()  # and some rows
+    m.sort_indices()
+    start = greedy_cover(m)
+    for steps in (1, 40, 400):
+        found = weighted_search(m, start, steps=steps, seed=seed)
+        assert found.tolist() == _eager_search(m, start, steps, seed)
+    assert len(found) < len(start)  # the search did something the reference had to follow
+
+
 def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
     rng = np.random.default_rng(6)
     m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
