@@ -63,6 +63,11 @@ class RayCaster:
         hits = self._scene.cast_rays(self._o3c.Tensor(rays))
         return hits["t_hit"].numpy().astype(np.float64)
 
+    @property
+    def centre_m(self) -> np.ndarray:
+        """(3,) metres: where the part's bounding-box centre sits, the origin of `blocked_rays`."""
+        return self._offset
+
     def blocked(self, origins: Points, segments: Points) -> Bools:
         """Whether any surface lies on each segment from ``origins`` to ``origins + segments``.
 
@@ -71,7 +76,13 @@ class RayCaster:
         """
         if len(origins) == 0:
             return np.zeros(0, bool)
-        rays = np.hstack([origins - self._offset, segments]).astype(np.float32)
+        return self.blocked_rays(np.hstack([origins - self._offset, segments]).astype(np.float32))
+
+    def blocked_rays(self, rays: np.ndarray) -> Bools:
+        """`blocked` for segments already packed as the scene takes them: (n, 6) float32, the
+        origin relative to `centre_m`, then the segment; for kernels that write them directly."""
+        if len(rays) == 0:
+            return np.zeros(0, bool)
         return self._scene.test_occlusions(self._o3c.Tensor(rays), tfar=1.0).numpy()
 
     def cast(self, origins: Points, directions: Points) -> RayHits:

@@ -419,10 +419,16 @@ def coverage_matrix(
     )
     # line of sight, one batch: from the point back toward the camera, blocked by any hit
     # nearer than the camera
-    origins, segments = sight_rays(
-        pose_ids, point_ids, poses.positions, points, _RAY_START_M, HIT_TOLERANCE_M
+    rays = sight_rays(
+        pose_ids,
+        point_ids,
+        poses.positions,
+        points,
+        _RAY_START_M,
+        HIT_TOLERANCE_M,
+        caster.centre_m,
     )
-    seen = ~caster.blocked(origins, segments)
+    seen = ~caster.blocked_rays(rays)
     pose_ids, point_ids = pose_ids[seen], point_ids[seen]
 
     n, c = len(points), len(candidates)
@@ -453,7 +459,7 @@ def _columns(indptr: np.ndarray, rows: np.ndarray, n: int) -> csc_matrix:
 
     index = np.int32 if len(rows) < 2**31 else np.int64
     matrix = csc_matrix(
-        (np.ones(len(rows), bool), rows.astype(index), indptr.astype(index)),
+        (np.ones(len(rows), bool), rows.astype(index, copy=False), indptr.astype(index)),
         shape=(n, len(indptr) - 1),
     )
     matrix.has_sorted_indices = True

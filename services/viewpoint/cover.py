@@ -119,19 +119,19 @@ def solve_cover(
     """Greedy, pruning, then ``search_steps`` of `weighted_search` in ``search_chains`` chains
     (seeded from ``seed``), then (optionally) the ILP polish: a small selection covering every
     coverable point of ``matrix``."""
-    matrix = matrix.tocsc()
-    coverable = np.diff(matrix.tocsr().indptr) > 0
-    greedy = greedy_cover(matrix, prefer=prefer)
-    best = prune_redundant(matrix, greedy)
-    counts = {"greedy": len(greedy), "pruned": len(best)}
-    if search_steps > 0:
-        from services.viewpoint.cover_kernels import weighted_search  # numba: loaded when used
+    from services.viewpoint.cover_kernels import Incidence, greedy, weighted_search  # numba
 
-        best = weighted_search(matrix, best, steps=search_steps, seed=seed, chains=search_chains)
+    matrix = matrix.tocsc()
+    incidence = Incidence.of(matrix)  # one conversion for every kernel
+    chosen = greedy(incidence, prefer=prefer)
+    best = prune_redundant(matrix, chosen)
+    counts = {"greedy": len(chosen), "pruned": len(best)}
+    if search_steps > 0:
+        best = weighted_search(incidence, best, steps=search_steps, seed=seed, chains=search_chains)
         counts["searched"] = len(best)
     if ilp_seconds > 0:
         better = ilp_polish(matrix, best, time_limit_s=ilp_seconds)
         if better is not None:
             best = better
         counts["ilp"] = len(best)
-    return CoverResult(np.sort(best), np.flatnonzero(~coverable), counts)
+    return CoverResult(np.sort(best), np.flatnonzero(~incidence.coverable), counts)

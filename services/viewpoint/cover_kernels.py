@@ -13,7 +13,7 @@ the other cores.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -21,32 +21,56 @@ from numba import njit
 if TYPE_CHECKING:
     from scipy.sparse import csc_matrix
 
-__all__ = ["greedy", "weighted_search"]
+__all__ = ["Incidence", "greedy", "weighted_search"]
 
 
-def greedy(matrix: csc_matrix, *, prefer: np.ndarray | None = None, leave: int = 0) -> np.ndarray:
+class Incidence(NamedTuple):
+    """A coverage matrix both ways, in the kernels' dtypes: its columns (CSC ``cp``, ``ci``) and
+    its rows (CSR ``rp``, ``ri``). Built once where several kernels run on one matrix (the
+    conversion is a tenth of a second on the square footprint's matrices)."""
+
+    cp: np.ndarray  # (c + 1,) int64
+    ci: np.ndarray  # (nnz,) int32, the points of each candidate
+    rp: np.ndarray  # (n + 1,) int64
+    ri: np.ndarray  # (nnz,) int32, the candidates of each point
+
+    @classmethod
+    def of(cls, matrix: csc_matrix | Incidence) -> Incidence:
+        """The incidence of a (points × candidates) sparse matrix, or ``matrix`` if it is one."""
+        if isinstance(matrix, Incidence):
+            return matrix
+        cols = matrix.tocsc()
+        rows = cols.tocsr()
+        return cls(
+            cols.indptr.astype(np.int64),
+            cols.indices.astype(np.int32),  # int32 throughout: half the cache of int64
+            rows.indptr.astype(np.int64),
+            rows.indices.astype(np.int32),
+        )
+
+    @property
+    def coverable(self) -> np.ndarray:
+        """(n,) bool: the points some candidate covers."""
+        return np.diff(self.rp) > 0
+
+
+def greedy(
+    matrix: csc_matrix | Incidence, *, prefer: np.ndarray | None = None, leave: int = 0
+) -> np.ndarray:
     """Greedy set cover of every coverable point (or of all but ``leave`` of them): candidate
     indices in the order chosen.
 
     Parameters
     ----------
-    matrix : (n, c) sparse bool, CSC
+    matrix : (n, c) sparse bool, or its `Incidence`
     prefer : (c,) float, optional
         Tie-break among equal gains, smaller first (e.g. the tilt); then the lower index.
     leave : int
         Stop once at most this many coverable points are left uncovered.
     """
-    cols = matrix.tocsc()
-    rows = cols.tocsr()
-    tie = np.zeros(cols.shape[1]) if prefer is None else np.asarray(prefer, dtype=np.float64)
-    return _greedy(
-        cols.indptr.astype(np.int64),
-        cols.indices.astype(np.int32),
-        rows.indptr.astype(np.int64),
-        rows.indices.astype(np.int32),
-        tie,
-        int(leave),
-    )
+    inc = Incidence.of(matrix)
+    tie = np.zeros(len(inc.cp) - 1) if prefer is None else np.asarray(prefer, dtype=np.float64)
+    return _greedy(*inc, tie, int(leave))
 
 
 @njit(cache=True, nogil=True)
@@ -85,7 +109,12 @@ def _greedy(
 
 
 def weighted_search(
-    matrix: csc_matrix, selected: np.ndarray, *, steps: int, seed: int, chains: int = 1
+    matrix: csc_matrix | Incidence,
+    selected: np.ndarray,
+    *,
+    steps: int,
+    seed: int,
+    chains: int = 1,
 ) -> np.ndarray:
     """The smallest cover met in ``steps`` swaps of row-weighting local search from
     ``selected``, sorted; with ``chains`` > 1, the smallest of that many searches seeded apart,
@@ -99,7 +128,7 @@ def weighted_search(
 
     Parameters
     ----------
-    matrix : (n, c) sparse bool, CSC
+    matrix : (n, c) sparse bool, or its `Incidence`
         Which points each candidate covers.
     selected : (k,) int
         A cover of every coverable point to start from.
@@ -110,16 +139,7 @@ def weighted_search(
     chains : int
         Independent searches; the result depends on their number, never on their timing.
     """
-    cols = matrix.tocsc()
-    rows = cols.tocsr()
-    arrays = (
-        cols.indptr.astype(np.int64),
-        cols.indices.astype(np.int32),  # int32 throughout: half the cache of int64
-        rows.indptr.astype(np.int64),
-        rows.indices.astype(np.int32),
-        np.asarray(selected, dtype=np.int64),
-        int(steps),
-    )
+    arrays = (*Incidence.of(matrix), np.asarray(selected, dtype=np.int64), int(steps))
 
     def chain(k: int) -> np.ndarray:
         return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))

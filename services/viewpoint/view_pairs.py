@@ -138,9 +138,9 @@ def neighbour_normals(
     least_cos : (a,) float
     """
     return _normals(
-        indptr.astype(np.int64),
-        near.astype(np.int64),
-        centres.astype(np.int64),
+        indptr.astype(np.int64, copy=False),
+        near.astype(np.int64, copy=False),
+        centres.astype(np.int64, copy=False),
         points,
         normals,
         radius_m,
@@ -211,9 +211,9 @@ def imaged_pairs(
     radius_m : float, footprint circle radius at the focal plane (m).
     """
     return _imaged(
-        indptr.astype(np.int64),
-        near.astype(np.int64),
-        site_of_pose.astype(np.int64),
+        indptr.astype(np.int64, copy=False),
+        near.astype(np.int64, copy=False),
+        site_of_pose.astype(np.int64, copy=False),
         positions,
         directions,
         points,
@@ -249,9 +249,9 @@ def best_focus(
     depth range, as the paper does for a segment, instead of on the anchor.
     """
     return _focus(
-        indptr.astype(np.int64),
-        near.astype(np.int64),
-        site_of_pose.astype(np.int64),
+        indptr.astype(np.int64, copy=False),
+        near.astype(np.int64, copy=False),
+        site_of_pose.astype(np.int64, copy=False),
         positions,
         directions,
         points,
@@ -337,21 +337,27 @@ def _imaged(
     cos_inc: float,
     radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`imaged_pairs`, compiled: a counting pass, then each pose fills its own run."""
+    """`imaged_pairs`, compiled: one pass, each pose keeping its passing points in its own
+    slot of a buffer as long as its neighbourhood; then the runs are packed."""
     poses = len(site_of_pose)
+    bound = np.zeros(poses + 1, np.int64)
+    for i in range(poses):
+        a = site_of_pose[i]
+        bound[i + 1] = bound[i] + indptr[a + 1] - indptr[a]
+    kept = np.empty(bound[-1], np.int32)
     counts = np.zeros(poses, np.int64)
-    empty, no_depths = np.empty(0, np.int64), np.empty(0)
+    no_depths = np.empty(0)
     args = (indptr, near, site_of_pose, positions, directions, points, normals)
     args = (*args, standoff, half_band, cos_inc, radius)
     for i in prange(poses):
-        counts[i] = _in_band(i, *args, empty, no_depths)
+        counts[i] = _in_band(i, *args, kept[bound[i] : bound[i + 1]], no_depths)
     starts = np.zeros(poses + 1, np.int64)
     starts[1:] = np.cumsum(counts)
-    pose_out = np.empty(starts[-1], np.int64)
-    point_out = np.empty(starts[-1], np.int64)
+    pose_out = np.empty(starts[-1], np.int32)
+    point_out = np.empty(starts[-1], np.int32)
     for i in prange(poses):
         pose_out[starts[i] : starts[i + 1]] = i
-        _in_band(i, *args, point_out[starts[i] : starts[i + 1]], no_depths)
+        point_out[starts[i] : starts[i + 1]] = kept[bound[i] : bound[i] + counts[i]]
     return pose_out, point_out
 
 
@@ -377,7 +383,7 @@ def _focus(
     for i in prange(len(site_of_pose)):
         a = site_of_pose[i]
         depths = np.empty(indptr[a + 1] - indptr[a])
-        m = _in_band(i, *args, np.empty(len(depths), np.int64), depths)
+        m = _in_band(i, *args, np.empty(len(depths), np.int32), depths)
         if m == 0:
             continue
         depths = np.sort(depths[:m])
@@ -406,13 +412,14 @@ def sight_rays(
     points: np.ndarray,
     start_m: float,
     stop_m: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The line-of-sight segment of each (pose, point) pair, from the point toward the camera:
-    origins ``start_m`` off the point (clear of its own face), and the segment vectors, ending
-    ``stop_m`` short of the camera."""
+    centre: np.ndarray,
+) -> np.ndarray:
+    """The line-of-sight segment of each (pose, point) pair, from the point toward the camera,
+    as `common.raycast.RayCaster.blocked_rays` takes them: (m, 6) float32, the origin relative
+    to ``centre`` (the caster's `centre_m`), then the segment. Origins lie ``start_m`` off the
+    point (clear of its own face); segments end ``stop_m`` short of the camera."""
     m = len(pose_ids)
-    origins = np.empty((m, 3))
-    segments = np.empty((m, 3))
+    rays = np.empty((m, 6), np.float32)
     for k in prange(m):
         i, p = pose_ids[k], point_ids[k]
         d0 = positions[i, 0] - points[p, 0]
@@ -421,9 +428,9 @@ def sight_rays(
         length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         keep = max(length - start_m - stop_m, 0.0) / length
         for d, delta in enumerate((d0, d1, d2)):
-            origins[k, d] = points[p, d] + delta / length * start_m
-            segments[k, d] = delta * keep
-    return origins, segments
+            rays[k, d] = points[p, d] - centre[d] + delta / length * start_m
+            rays[k, 3 + d] = delta * keep
+    return rays
 
 
 def rectangle_columns(
