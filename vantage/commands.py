@@ -418,7 +418,7 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     # a part planned with --repair has the repairs noted in the plan: reload it the same way
     mesh = load_source(part_source(part, units), repair=bool(plan.part.repairs))
     if plan.settings.method == "cover":
-        sample = cover_sample_stage(mesh, plan.settings)
+        sample = cover_sample_stage(mesh, plan.camera, plan.settings)
     else:
         sample = sample_stage(mesh, plan.camera, plan.settings)
     positions = np.array([v.position for v in plan.viewpoints])

@@ -34,6 +34,7 @@ from common.sampling import (
     uniform_sample,
 )
 from common.seeding import derive_seed
+from common.types import Footprint
 from services.segmenter.fov import FovSettings, PatchSegmentation, segment_patch
 from services.segmenter.grow import grow_regions
 from services.segmenter.planar import PlanarSegmentation, segment_planar, segment_planar_regions
@@ -57,6 +58,7 @@ __all__ = [
     "Finished",
     "PlanRun",
     "cover_check_sample",
+    "cover_density",
     "cover_merge_stage",
     "cover_region_count",
     "cover_sample_stage",
@@ -85,9 +87,12 @@ _SAMPLE, _PLANAR, _FOV, _OCCLUSION, _REGIONS, _VERIFY = range(6)
 #: Seed streams of the cover method: its planning sample, anchors and repair check sample.
 _COVER_SAMPLE, _ANCHORS, _CHECK = 6, 7, 8
 
-#: Planning sample density of the cover method (points per mm²): dense enough that covering it
-#: with the planning margins (`CoverSettings`) leaves little between the points uncovered.
-COVER_POINTS_PER_MM2 = 3.0
+#: Planning points of the cover method per view footprint (the circle's or the square's area):
+#: dense enough that covering them with the planning margins (`CoverSettings`) leaves little
+#: between the points uncovered. What is left there scales with the point spacing over the
+#: footprint's size, so a fixed count per footprint keeps it the same for any camera; the
+#: paper camera's circle gets 3.1 points per mm², its larger square 2.4.
+COVER_POINTS_PER_FOOTPRINT = 320.0
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -138,7 +143,7 @@ def plan_part(
 
     if settings.method == "cover":
         with stage("sample"):
-            sample = cover_sample_stage(mesh, settings)
+            sample = cover_sample_stage(mesh, camera, settings)
         caster = RayCaster.for_mesh(mesh)
         with stage("cover"):
             cover = cover_stage(mesh, caster, sample, camera, settings)
@@ -283,10 +288,25 @@ def views_stage(
     )
 
 
-def cover_sample_stage(mesh: InspectionMesh, settings: PlanSettings) -> SurfaceSample:
-    """Stage "sample" of the cover method: a Poisson-disk sample at `COVER_POINTS_PER_MM2`."""
+def cover_density(camera: CameraModel, footprint: Footprint) -> float:
+    """Planning sample density (points per m²) of the cover method: `COVER_POINTS_PER_FOOTPRINT`
+    in one footprint."""
+    if footprint == "circle":
+        area = camera.fov_area_m2
+    else:
+        width, height = camera.footprint_m
+        area = width * height
+    return COVER_POINTS_PER_FOOTPRINT / area
+
+
+def cover_sample_stage(
+    mesh: InspectionMesh, camera: CameraModel, settings: PlanSettings
+) -> SurfaceSample:
+    """Stage "sample" of the cover method: a Poisson-disk sample at `cover_density`."""
     return poisson_disk_sample(
-        mesh, COVER_POINTS_PER_MM2 * 1e6, seed=derive_seed(settings.seed, _COVER_SAMPLE)
+        mesh,
+        cover_density(camera, settings.footprint),
+        seed=derive_seed(settings.seed, _COVER_SAMPLE),
     )
 
 

@@ -70,7 +70,7 @@ def run_task(
     if stage == "sample":
         mesh = load_source(source, repair=request.repair)
         if settings.method == "cover":
-            sample = cover_sample_stage(mesh, settings)
+            sample = cover_sample_stage(mesh, cam, settings)
             facts = {"points": len(sample), "regions": cover_region_count(mesh, settings)}
             return TaskOutput({"sample": _pack_sample(sample)}, facts)
         sample = sample_stage(mesh, cam, settings)
