@@ -112,13 +112,14 @@ def solve_cover(
     *,
     prefer: np.ndarray | None = None,
     search_steps: int = 0,
+    search_work: int | None = None,
     search_chains: int = 1,
     seed: int = 0,
     ilp_seconds: float = 0.0,
 ) -> CoverResult:
-    """Greedy, pruning, then ``search_steps`` of `weighted_search` in ``search_chains`` chains
-    (seeded from ``seed``), then (optionally) the ILP polish: a small selection covering every
-    coverable point of ``matrix``."""
+    """Greedy, pruning, then ``search_steps`` (or ``search_work`` matrix entries) of
+    `weighted_search` in ``search_chains`` chains (seeded from ``seed``), then (optionally) the
+    ILP polish: a small selection covering every coverable point of ``matrix``."""
     from services.viewpoint.cover_kernels import Incidence, greedy, weighted_search  # numba
 
     matrix = matrix.tocsc()

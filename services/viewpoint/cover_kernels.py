@@ -115,10 +115,12 @@ def weighted_search(
     steps: int,
     seed: int,
     chains: int = 1,
+    work: int | None = None,
 ) -> np.ndarray:
     """The smallest cover met in ``steps`` swaps of row-weighting local search from
-    ``selected``, sorted; with ``chains`` > 1, the smallest of that many searches seeded apart,
-    run side by side (the kernel holds no GIL), ties to the lower chain.
+    ``selected`` (or fewer, once a swap takes the matrix entries walked past ``work``), sorted;
+    with ``chains`` > 1, the smallest of that many searches seeded apart, run side by side (the
+    kernel holds no GIL), ties to the lower chain.
 
     Whenever the current selection covers every coverable point it is recorded and its least
     useful view dropped. Each swap then drops the selected view losing the least weight and
@@ -138,11 +140,16 @@ def weighted_search(
         Seeds the choice of uncovered point; chain k uses ``seed + k``.
     chains : int
         Independent searches; the result depends on their number, never on their timing.
+    work : int, optional
+        Matrix entries a chain may walk: each drop or add walks the view's column and the rows
+        of the points it uncovers or covers. A budget in work, not seconds, bounds the time
+        and keeps the result independent of machine speed.
     """
-    arrays = (*Incidence.of(matrix), np.asarray(selected, dtype=np.int64), int(steps))
+    budget = int(work) if work is not None else np.iinfo(np.int64).max
+    arrays = (*Incidence.of(matrix), np.asarray(selected, dtype=np.int64), int(steps), budget)
 
     def chain(k: int) -> np.ndarray:
-        return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))
+        return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))[0]
 
     if chains <= 1:
         found = [chain(0)]
@@ -196,9 +203,11 @@ def _rwls(
     ri: np.ndarray,
     start: np.ndarray,
     steps: int,
+    work: int,
     seed: np.uint64,
-) -> np.ndarray:
-    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix.
+) -> tuple[np.ndarray, int, int]:
+    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix:
+    the best cover, the swaps made and the matrix entries walked, which stop it at ``work``.
 
     Weights grow lazily: an uncovered point weighs its weight when uncovered plus the swaps
     since (``weight - since + clock``), so an unselected candidate's gain is the sum of
@@ -236,14 +245,16 @@ def _rwls(
 
     best = current[0][: sizes[1]].copy()
     added = -1
-    for step in range(steps):
+    walked = 0
+    step = 0
+    while step < steps and walked < work:
         while sizes[0] == 0:  # a cover: record it, then drop its least useful view
             best = current[0][: sizes[1]].copy()
             j = _pick(current[0], sizes[1], -1, score, stamp)
-            _drop(j, matrix, state, clock, sets)
+            walked += _drop(j, matrix, state, clock, sets)
             stamp[j] = step
         j = _pick(current[0], sizes[1], added, score, stamp)
-        _drop(j, matrix, state, clock, sets)
+        walked += _drop(j, matrix, state, clock, sets)
         stamp[j] = step
         e = uncovered[0][_next(rng) % np.uint64(sizes[0])]
         row = ri[rp[e] : rp[e + 1]]
@@ -251,12 +262,13 @@ def _rwls(
             uncov = (gain[k] + _HALF) >> 32
             score[k] = gain[k] - (uncov << 32) + uncov * clock
         added = _pick(row, len(row), j, score, stamp)
-        _add(added, matrix, state, clock, sets)
+        walked += _add(added, matrix, state, clock, sets) + len(row)
         stamp[added] = step
         clock += 1  # every point left uncovered weighs one more
+        step += 1
     if sizes[0] == 0 and sizes[1] < len(best):
         best = current[0][: sizes[1]].copy()
-    return best
+    return best, step, walked
 
 
 @njit(cache=True, nogil=True)
@@ -279,15 +291,17 @@ def _remove(members: tuple, sizes: np.ndarray, which: int, x: int) -> None:
 
 
 @njit(cache=True, nogil=True)
-def _add(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
+def _add(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> int:
     """Select view ``j``: its newly covered points, their weight now fixed, are no gain to
     anyone, and the points it shares with a sole view are no longer that view's alone."""
     cp, ci, rp, ri = matrix
     weight, since, count, owner, score, gain = state
     uncovered, current, sizes = sets
+    work = cp[j + 1] - cp[j]
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         if count[p] == 0:
+            work += rp[p + 1] - rp[p]
             _remove(uncovered, sizes, 0, p)
             lazy = weight[p] - since[p]
             weight[p] = lazy + clock
@@ -304,16 +318,18 @@ def _add(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
             total += weight[ci[t]]
     score[j] = -total
     _insert(current, sizes, 1, j)
+    return work
 
 
 @njit(cache=True, nogil=True)
-def _drop(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
+def _drop(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> int:
     """Unselect view ``j``: points it alone covered are uncovered and add their weight to the
     gain of every candidate covering them; points now covered once become their sole view's."""
     cp, ci, rp, ri = matrix
     weight, since, count, owner, score, gain = state
     uncovered, current, sizes = sets
     _remove(current, sizes, 1, j)
+    work = cp[j + 1] - cp[j]
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         count[p] -= 1
@@ -321,6 +337,7 @@ def _drop(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
     for t in range(cp[j], cp[j + 1]):
         p = ci[t]
         if count[p] == 0:
+            work += rp[p + 1] - rp[p]
             _insert(uncovered, sizes, 0, p)
             since[p] = clock
             lazy = weight[p] - clock
@@ -329,3 +346,4 @@ def _drop(j: int, matrix: tuple, state: tuple, clock: int, sets: tuple) -> None:
                 gain[ri[u]] += lazy
         elif count[p] == 1:
             score[owner[p]] -= weight[p]
+    return work

@@ -83,8 +83,16 @@ class CoverSettings:
     #: Swaps of the row-weighting local search after greedy and pruning (`weighted_search`),
     #: per chain. On the bench parts two chains of 3000 give the views one chain of 5000 does.
     search_steps: int = 3000
-    #: Swaps of the same search after each repair round, over the repaired rows.
+    #: Matrix entries a chain may walk (a swap walks the rows of the points it uncovers and
+    #: covers), whichever of the two limits comes first. A swap costs three times as much on
+    #: the square's matrices as on the circle's, so this bounds the search's time (about
+    #: 0.4 s) where the swaps alone would not. On the bench parts the circle's searches stay
+    #: within it; the square's stop after 1000-2000 swaps with the views they had at 3000.
+    search_work: int = 80_000_000
+    #: Swaps, and entries walked, of the same search after each repair round, over the
+    #: repaired rows.
     repair_search_steps: int = 1000
+    repair_search_work: int = 25_000_000
     #: Searches run side by side, seeded apart, keeping the smallest cover (the search is
     #: serial, so a second core would otherwise idle through it).
     search_chains: int = 2
@@ -204,6 +212,7 @@ def plan_region(
         matrix,
         prefer=tilt,
         search_steps=settings.search_steps,
+        search_work=settings.search_work,
         search_chains=settings.search_chains,
         seed=search_seed,
         ilp_seconds=settings.ilp_seconds,
@@ -241,6 +250,7 @@ def plan_region(
                 rows,
                 selected,
                 steps=settings.repair_search_steps,
+                work=settings.repair_search_work,
                 seed=search_seed,
                 chains=settings.search_chains,
             )

@@ -159,6 +159,21 @@ def test_weighted_search_weighs_lazily_exactly_as_the_eager_search_does(seed):
     assert len(found) < len(start)  # the search did something the reference had to follow
 
 
+def test_a_work_budget_stops_the_search_at_one_of_its_swaps():
+    rng = np.random.default_rng(4)
+    m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
+    m = sp.hstack([m, sp.identity(300, format="csc", dtype=bool)]).tocsc()
+    m.sort_indices()
+    start = greedy_cover(m)
+    assert weighted_search(m, start, steps=500, seed=3, work=0).tolist() == sorted(start)
+    free = weighted_search(m, start, steps=500, seed=3)
+    assert weighted_search(m, start, steps=500, seed=3, work=10**12).tolist() == free.tolist()
+    by_steps = [weighted_search(m, start, steps=k, seed=3).tolist() for k in range(0, 501, 1)]
+    cut = weighted_search(m, start, steps=500, seed=3, work=2_000)
+    assert cut.tolist() in by_steps
+    assert len(cut) > len(free)  # the budget stopped it before its best
+
+
 def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
     rng = np.random.default_rng(6)
     m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
