@@ -128,7 +128,9 @@ def solve_cover(
     best = prune_redundant(matrix, chosen)
     counts = {"greedy": len(chosen), "pruned": len(best)}
     if search_steps > 0:
-        best = weighted_search(incidence, best, steps=search_steps, seed=seed, chains=search_chains)
+        best = weighted_search(
+            incidence, best, steps=search_steps, work=search_work, seed=seed, chains=search_chains
+        )
         counts["searched"] = len(best)
     if ilp_seconds > 0:
         better = ilp_polish(matrix, best, time_limit_s=ilp_seconds)

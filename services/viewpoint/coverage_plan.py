@@ -86,9 +86,9 @@ class CoverSettings:
     #: Matrix entries a chain may walk (a swap walks the rows of the points it uncovers and
     #: covers), whichever of the two limits comes first. A swap costs three times as much on
     #: the square's matrices as on the circle's, so this bounds the search's time (about
-    #: 0.4 s) where the swaps alone would not. On the bench parts the circle's searches stay
-    #: within it; the square's stop after 1000-2000 swaps with the views they had at 3000.
-    search_work: int = 80_000_000
+    #: 0.7 s) where the swaps alone would not. On the bench parts the circle's searches stay
+    #: within it; the square's stop after 1500-2000 swaps, for two views more in all (190).
+    search_work: int = 150_000_000
     #: Swaps, and entries walked, of the same search after each repair round, over the
     #: repaired rows.
     repair_search_steps: int = 1000
