@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from common.camera import CameraModel
 from common.models import Plan, PlanSettings
-from services.viewpoint.cover import greedy_cover, prune_redundant
+from services.viewpoint.cover import greedy_cover, prune_redundant, solve_cover
 from services.viewpoint.cover_kernels import weighted_search
 from vantage.parts import bundled_parts
 from vantage.pipeline import cover_region_count, plan_part
@@ -172,6 +172,9 @@ def test_a_work_budget_stops_the_search_at_one_of_its_swaps():
     cut = weighted_search(m, start, steps=500, seed=3, work=2_000)
     assert cut.tolist() in by_steps
     assert len(cut) > len(free)  # the budget stopped it before its best
+    pruned = prune_redundant(m, start)
+    solved = solve_cover(m, search_steps=500, search_work=2_000, seed=3).selected
+    assert solved.tolist() == weighted_search(m, pruned, steps=500, seed=3, work=2_000).tolist()
 
 
 def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
