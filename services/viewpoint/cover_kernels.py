@@ -4,11 +4,11 @@
 `weighted_search` is the RWLS of Gao, Weise and Li (2015, "An efficient local search heuristic
 with row weighting for the unicost set covering problem"): from a cover, drop a view, then swap
 views while the weight of every point left uncovered grows, so points that are hard to cover
-steer later swaps. It runs a fixed number of swaps with its own seeded generator, so the result
-depends on the matrix, start and seed only, never on machine speed. A swap updates the scores of
-every candidate over the points it uncovers and covers: on a paper part's matrix 40 000-150 000
-updates, 0.2-0.6 ms compiled. The search is serial, so independent chains run side by side on
-the other cores.
+steer later swaps. It runs for a fixed number of swaps, or of matrix entries walked, with its
+own seeded generator, so the result depends on the matrix, start and seed only, never on machine
+speed. A swap updates the gains of every candidate over the points it uncovers and covers: on a
+paper part's matrix 20 000-100 000 entries, 0.1-0.5 ms compiled. The search is serial, so
+independent chains run side by side on the other cores.
 """
 
 from __future__ import annotations

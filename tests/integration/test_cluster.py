@@ -25,6 +25,7 @@ from common.wire import (
 from tests.integration.conftest import FAST, in_process_plan, submit_request
 from vantage.client import Client, JobFailedError
 from vantage.parts import PartSource, part_source
+from vantage.replay import load_records, verify
 
 
 @pytest.mark.parametrize("segmenters", [1, 3])
@@ -51,9 +52,9 @@ def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> 
         assert len(workers) >= 2, f"fov shards did not spread: {workers}"
 
 
-def test_cover_method_shards_by_region_and_equals_in_process_plan(start_cluster) -> None:
+def test_cover_method_shards_by_region_and_equals_in_process_plan(start_cluster, tmp_path) -> None:
     settings = FAST.model_copy(update={"method": "cover", "cover_region_mm2": 1000.0})
-    h = start_cluster(segmenters=2)
+    h = start_cluster(segmenters=2, audit_dir=tmp_path / "audit")
     job = h.submit("cylinder", settings)
     h.client.wait(job)
     plan = h.client.result(job)
@@ -67,6 +68,13 @@ def test_cover_method_shards_by_region_and_equals_in_process_plan(start_cluster)
         if e.kind == "completed" and e.stage == "cover"
     }
     assert workers and workers <= {"segmenter-0", "segmenter-1"}
+
+    # the audit trail replays the job: every recorded task recomputed gives its recorded output
+    h.cluster.stop()
+    result, replayed = verify(load_records([tmp_path / "audit"]), job)
+    assert result.ok, result.differences
+    assert len(result.checked) == 4  # sample, the two region shards, finish
+    assert replayed is not None and replayed.decode() == plan
 
 
 def test_namespaces_do_not_see_each_others_jobs(start_cluster, tmp_path) -> None:
