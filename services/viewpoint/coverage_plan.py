@@ -99,7 +99,7 @@ class CoverSettings:
     #: Seconds the ILP polish may take; 0 skips it.
     ilp_seconds: float = 0.0
     #: Planning area (m²) per region shard: a part is split into about area / this regions.
-    #: Each boundary costs a few views (bracket: 66 in one region, 69 in two), so the default
+    #: Each boundary costs a few views (bracket: 64 in one region, 67 in two), so the default
     #: keeps a part of the paper's size whole.
     region_area_m2: float = 4.0e-3
     #: Rounds of the repair against the check sample.
