@@ -22,6 +22,8 @@ import numpy as np
 if TYPE_CHECKING:
     from scipy.sparse import csc_matrix
 
+    from services.viewpoint.cover_kernels import Incidence
+
 __all__ = [
     "CoverResult",
     "greedy_cover",
@@ -43,7 +45,7 @@ class CoverResult:
 
 
 def greedy_cover(
-    matrix: csc_matrix, *, prefer: np.ndarray | None = None, leave: int = 0
+    matrix: csc_matrix | Incidence, *, prefer: np.ndarray | None = None, leave: int = 0
 ) -> np.ndarray:
     """Greedy set cover of every coverable point (or of all but ``leave`` of them); candidate
     indices in the order chosen. Ties go to the smaller ``prefer`` (e.g. the tilt), then the
@@ -120,11 +122,11 @@ def solve_cover(
     """Greedy, pruning, then ``search_steps`` (or ``search_work`` matrix entries) of
     `weighted_search` in ``search_chains`` chains (seeded from ``seed``), then (optionally) the
     ILP polish: a small selection covering every coverable point of ``matrix``."""
-    from services.viewpoint.cover_kernels import Incidence, greedy, weighted_search  # numba
+    from services.viewpoint.cover_kernels import Incidence, weighted_search  # numba
 
     matrix = matrix.tocsc()
     incidence = Incidence.of(matrix)  # one conversion for every kernel
-    chosen = greedy(incidence, prefer=prefer)
+    chosen = greedy_cover(incidence, prefer=prefer)
     best = prune_redundant(matrix, chosen)
     counts = {"greedy": len(chosen), "pruned": len(best)}
     if search_steps > 0:
