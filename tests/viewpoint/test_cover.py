@@ -14,7 +14,12 @@ from common.models import Plan, PlanSettings
 from services.viewpoint.cover import greedy_cover, prune_redundant, solve_cover
 from services.viewpoint.cover_kernels import weighted_search
 from vantage.parts import bundled_parts
-from vantage.pipeline import cover_region_count, plan_part
+from vantage.pipeline import (
+    COVER_POINTS_PER_FOOTPRINT,
+    cover_density,
+    cover_region_count,
+    plan_part,
+)
 from vantage.shapes import GENERATED
 
 CAM = CameraModel.preset("paper")
@@ -22,6 +27,16 @@ CAM = CameraModel.preset("paper")
 
 def _cover(mesh, footprint="circle", seed=0):
     return plan_part(mesh, CAM, PlanSettings(method="cover", footprint=footprint, seed=seed))
+
+
+def test_the_planning_sample_holds_the_same_points_in_either_footprint():
+    width, height = CAM.footprint_m
+    circle, square = cover_density(CAM, "circle"), cover_density(CAM, "square")
+    assert circle * CAM.fov_area_m2 == pytest.approx(COVER_POINTS_PER_FOOTPRINT)
+    assert square * width * height == pytest.approx(COVER_POINTS_PER_FOOTPRINT)
+    assert square * 1e-6 == pytest.approx(2.4, abs=0.01)  # points per mm², the paper camera
+    wide = CAM.model_copy(update={"magnification": CAM.magnification / 2})  # 4x the area
+    assert cover_density(wide, "square") == pytest.approx(square / 4)
 
 
 def test_greedy_and_prune_on_a_hand_made_cover():
