@@ -13,7 +13,8 @@ sharded by region.
 4. Repair: an internal check sample (seeded apart from the verifier's) at the verification
    density is tested against the selection at the nominal limits; points it misses (all but
    ``repair_tolerance`` of the sample) are covered from the same candidates, and the selection
-   is pruned and searched again.
+   is pruned and searched again. Points no candidate images but some line of sight reaches
+   (a narrow cone up a hole) first get candidates aimed along it.
 
 Steps 1-4 run per region (`plan_region`): the planning points split into compact regions, each
 covered by candidates anchored in it or within a footprint of it (`region_labels` splits them).
@@ -195,9 +196,10 @@ def plan_region(
 
     from services.viewpoint.cover_kernels import weighted_search  # numba: loaded when used
 
-    _, nominal = _limits(settings)
+    planning, nominal = _limits(settings)
     reach = footprint_radius_m(camera, settings.footprint)
     own = np.flatnonzero(labels == region)
+    target = (points[own], normals[own])
     near = np.isfinite(cKDTree(points[own]).query(points, distance_upper_bound=reach)[0])
     anchors = anchor_points(points, settings.candidates.anchor_spacing_m, seed=seed)
     anchors = anchors[near[anchors]]
@@ -232,6 +234,34 @@ def plan_region(
             cand, points, check_points[missed], check_normals[missed], camera, caster, **nominal
         )
         fixable = fix.getnnz(axis=1) > 0
+        if round_ == 0 and not fixable.all():
+            # points no candidate images may still be seen from a narrow cone (down a hole):
+            # aim candidates at them along a clear line of sight, and let the cover use them
+            aimed = _aimed(
+                points, normals, check_points[missed[~fixable]], camera, caster, settings
+            )
+            if aimed is not None:
+                cand = _join(cand, aimed)
+                tilt = np.concatenate([tilt, aimed.poses.tilt_rad[aimed.pose]])
+                rows = hstack(
+                    [rows, coverage_matrix(aimed, points, *target, camera, caster, **planning)]
+                ).tocsc()
+                fix = hstack(
+                    [
+                        fix,
+                        coverage_matrix(
+                            aimed,
+                            points,
+                            check_points[missed],
+                            check_normals[missed],
+                            camera,
+                            caster,
+                            **nominal,
+                        ),
+                    ]
+                ).tocsc()
+                fixable = fix.getnnz(axis=1) > 0
+                counts["aimed"] = len(aimed)
         # the check points that may stay missed, counting those no candidate images
         leave = int(settings.repair_tolerance * len(check_points)) - int((~fixable).sum())
         added = greedy_cover(fix, prefer=tilt, leave=max(leave, 0))
@@ -373,6 +403,35 @@ def _candidates(
     return _join(cand, extra), matrix
 
 
+def _aimed(
+    points: Points,
+    normals: Vectors,
+    missed: Points,
+    camera: CameraModel,
+    caster: RayCaster,
+    settings: CoverSettings,
+) -> Candidates | None:
+    """Candidates looking at the planning point nearest each of the ``missed`` check points
+    along a clear line of sight from it (`clear_directions`), one per planning point; None
+    where no missed point has one (it is blind)."""
+    from scipy.spatial import cKDTree
+
+    nearest = cKDTree(points).query(missed)[1]
+    anchors = np.unique(nearest)
+    views = clear_directions(
+        points[anchors],
+        normals[anchors],
+        camera,
+        caster,
+        max_incidence_rad=settings.max_incidence_rad - settings.incidence_margin_rad,
+    )
+    clear = ~np.isnan(views[:, 0])
+    if not clear.any():
+        return None
+    poses = along(points, normals, anchors[clear], views[clear], camera)
+    return candidate_views(poses, settings.footprint, settings.candidates.rolls)
+
+
 def _concat(parts: list[Candidates]) -> Candidates:
     """Candidates of every part, one after another."""
     out = parts[0]
@@ -434,8 +493,28 @@ def blind_mask(
     -------
     (n,) bool, True where every direction is blocked.
     """
+    found = clear_directions(
+        points, normals, camera, caster, max_incidence_rad=max_incidence_rad, directions=directions
+    )
+    return np.isnan(found[:, 0])
+
+
+def clear_directions(
+    points: Points,
+    normals: Vectors,
+    camera: CameraModel,
+    caster: RayCaster,
+    *,
+    max_incidence_rad: float,
+    directions: int = 400,
+) -> Vectors:
+    """For each point, a direction (unit, point toward camera) within the incidence limit of
+    its normal that is clear of the part out to the stand-off, as central as the clear ones
+    allow: of the ``directions`` tried (as in `blind_mask`), the clear one nearest their mean.
+    NaN where none is clear."""
+    found = np.full((len(points), 3), np.nan)
     if len(points) == 0:
-        return np.zeros(0, bool)
+        return found
     # Fibonacci spiral over the spherical cap of half-angle max_incidence_rad
     k = np.arange(directions) + 0.5
     cos_t = 1 - (1 - math.cos(max_incidence_rad)) * k / directions
@@ -445,15 +524,19 @@ def blind_mask(
     from services.viewpoint.candidates import _tangent_frames
 
     e1, e2 = _tangent_frames(normals)
-    blind = np.ones(len(points), bool)
     for start in range(0, len(points), 2048):  # bounded memory: 2048 points × directions rays
         sl = slice(start, start + 2048)
-        ray = (
+        rays = (
             local[None, :, 0:1] * e1[sl, None, :]
             + local[None, :, 1:2] * e2[sl, None, :]
             + local[None, :, 2:3] * normals[sl, None, :]
-        ).reshape(-1, 3)
-        origin = np.repeat(points[sl], directions, axis=0) + ray * 2e-5
-        blocked = caster.blocked(origin, ray * camera.standoff_m).reshape(-1, directions)
-        blind[sl] = blocked.all(axis=1)
-    return blind
+        )  # (m, directions, 3)
+        origin = np.repeat(points[sl], directions, axis=0) + rays.reshape(-1, 3) * 2e-5
+        clear = ~caster.blocked(origin, rays.reshape(-1, 3) * camera.standoff_m).reshape(
+            -1, directions
+        )
+        mean = np.einsum("md,mdk->mk", clear, rays)
+        closeness = np.where(clear, np.einsum("mdk,mk->md", rays, mean), -np.inf)
+        pick = rays[np.arange(len(rays)), np.argmax(closeness, axis=1)]
+        found[sl] = np.where(clear.any(axis=1)[:, None], pick, np.nan)
+    return found

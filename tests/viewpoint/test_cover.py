@@ -4,6 +4,7 @@ fewer viewpoints than the paper method, determinism, honest blind spots."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -11,8 +12,10 @@ import scipy.sparse as sp
 
 from common.camera import CameraModel
 from common.models import Plan, PlanSettings
+from common.raycast import RayCaster
 from services.viewpoint.cover import greedy_cover, prune_redundant, solve_cover
 from services.viewpoint.cover_kernels import weighted_search
+from services.viewpoint.coverage_plan import blind_mask, clear_directions
 from vantage.parts import bundled_parts
 from vantage.pipeline import (
     COVER_POINTS_PER_FOOTPRINT,
@@ -240,8 +243,10 @@ def test_blind_hole_bottom_walls_are_reported_blind_and_plans_repeat_byte_for_by
     m = run.plan.metrics
     assert m.blind_mm2 > 1.0  # deep in the 3 mm × 15 mm hole no direction is clear
     assert m.blind_mm2 <= m.uncovered_mm2 + 1e-9
-    # some hole wall is visible only through cones no candidate's tilt falls in: reported apart
     assert m.blind_mm2 + m.unplanned_mm2 == pytest.approx(m.uncovered_mm2, abs=2e-3)
+    # the walls 2-5 mm down are seen only through a narrow cone up the hole, which no tilted
+    # candidate falls in: the repair aims views along it, so little is left out (17 mm² without)
+    assert m.unplanned_mm2 < 5.0
     # what is missed lies inside the hole, but for under 0.1 % of the area
     missed = run.coverage.points[~run.coverage.covered]
     outside = np.any(np.abs(missed[:, :2]) > 1.5e-3 + 1e-6, axis=1)
@@ -250,6 +255,22 @@ def test_blind_hole_bottom_walls_are_reported_blind_and_plans_repeat_byte_for_by
     assert Plan.model_validate_json(text).to_json() == text
     assert _cover(mesh).plan.to_json() == text  # same seed, same bytes
     assert json.loads(text)["settings"]["method"] == "cover"
+
+
+def test_clear_directions_look_up_the_hole_where_a_cone_is_clear_and_nowhere_else():
+    mesh = GENERATED["blind_hole_block"]()  # 20 mm cube, 3 mm hole from z = 20 mm to 5 mm
+    caster = RayCaster.for_mesh(mesh)
+    points = np.array([[0.006, 0.006, 0.02], [-0.0015, 0.0, 0.016], [-0.0015, 0.0, 0.01]])
+    normals = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # top, wall, wall
+    found = clear_directions(points, normals, CAM, caster, max_incidence_rad=math.radians(60))
+    assert np.degrees(np.arccos(found[0] @ normals[0])) < 3  # open face: about its normal
+    # 4 mm down the wall only a cone up the hole and across it is clear, near the limit
+    assert found[1, 2] > 0.7 and np.degrees(np.arccos(found[1] @ normals[1])) <= 60
+    origin = points[1:2] + found[1:2] * 2e-5
+    assert not caster.blocked(origin, found[1:2] * CAM.standoff_m)[0]
+    assert np.isnan(found[2]).all()  # 10 mm down nothing is
+    blind = blind_mask(points, normals, CAM, caster, max_incidence_rad=math.radians(60))
+    assert blind.tolist() == [False, False, True]
 
 
 @pytest.mark.parametrize("name", ["twisted_blade", "bracket", "channel", "torus"])
