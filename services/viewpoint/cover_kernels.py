@@ -149,7 +149,7 @@ def weighted_search(
     arrays = (*Incidence.of(matrix), np.asarray(selected, dtype=np.int64), int(steps), budget)
 
     def chain(k: int) -> np.ndarray:
-        return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))[0]
+        return _rwls(*arrays, np.uint64((seed + k) & 0xFFFFFFFFFFFFFFFF))
 
     if chains <= 1:
         found = [chain(0)]
@@ -205,9 +205,9 @@ def _rwls(
     steps: int,
     work: int,
     seed: np.uint64,
-) -> tuple[np.ndarray, int, int]:
-    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix:
-    the best cover, the swaps made and the matrix entries walked, which stop it at ``work``.
+) -> np.ndarray:
+    """The search on the CSC (``cp``, ``ci``) and CSR (``rp``, ``ri``) arrays of the matrix,
+    stopping after ``steps`` swaps or once the matrix entries walked reach ``work``.
 
     Weights grow lazily: an uncovered point weighs its weight when uncovered plus the swaps
     since (``weight - since + clock``), so an unselected candidate's gain is the sum of
@@ -268,7 +268,7 @@ def _rwls(
         step += 1
     if sizes[0] == 0 and sizes[1] < len(best):
         best = current[0][: sizes[1]].copy()
-    return best, step, walked
+    return best
 
 
 @njit(cache=True, nogil=True)

@@ -230,38 +230,23 @@ def plan_region(
             _subset(cand, selected), points, check_points, check_normals, camera, caster, **nominal
         ).getnnz(axis=1)
         missed = np.flatnonzero(seen == 0)
-        fix = coverage_matrix(
-            cand, points, check_points[missed], check_normals[missed], camera, caster, **nominal
-        )
+        at_missed = (check_points[missed], check_normals[missed])
+        fix = coverage_matrix(cand, points, *at_missed, camera, caster, **nominal)
         fixable = fix.getnnz(axis=1) > 0
+        # points no candidate images may still be seen from a narrow cone (up a hole): aim
+        # candidates at them along a clear line of sight, and let the cover use them
+        aimed = None
         if round_ == 0 and not fixable.all():
-            # points no candidate images may still be seen from a narrow cone (down a hole):
-            # aim candidates at them along a clear line of sight, and let the cover use them
-            aimed = _aimed(
-                points, normals, check_points[missed[~fixable]], camera, caster, settings
-            )
-            if aimed is not None:
-                cand = _join(cand, aimed)
-                tilt = np.concatenate([tilt, aimed.poses.tilt_rad[aimed.pose]])
-                rows = hstack(
-                    [rows, coverage_matrix(aimed, points, *target, camera, caster, **planning)]
-                ).tocsc()
-                fix = hstack(
-                    [
-                        fix,
-                        coverage_matrix(
-                            aimed,
-                            points,
-                            check_points[missed],
-                            check_normals[missed],
-                            camera,
-                            caster,
-                            **nominal,
-                        ),
-                    ]
-                ).tocsc()
-                fixable = fix.getnnz(axis=1) > 0
-                counts["aimed"] = len(aimed)
+            aimed = _aimed(points, normals, at_missed[0][~fixable], camera, caster, settings)
+        if aimed is not None:
+            cand = _join(cand, aimed)
+            tilt = np.concatenate([tilt, aimed.poses.tilt_rad[aimed.pose]])
+            planned = coverage_matrix(aimed, points, *target, camera, caster, **planning)
+            checked = coverage_matrix(aimed, points, *at_missed, camera, caster, **nominal)
+            rows = hstack([rows, planned]).tocsc()
+            fix = hstack([fix, checked]).tocsc()
+            fixable = fix.getnnz(axis=1) > 0
+            counts["aimed"] = len(aimed)
         # the check points that may stay missed, counting those no candidate images
         leave = int(settings.repair_tolerance * len(check_points)) - int((~fixable).sum())
         added = greedy_cover(fix, prefer=tilt, leave=max(leave, 0))

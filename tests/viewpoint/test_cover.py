@@ -42,6 +42,15 @@ def test_the_planning_sample_holds_the_same_points_in_either_footprint():
     assert cover_density(wide, "square") == pytest.approx(square / 4)
 
 
+def _coverable(rng: np.random.Generator, n: int, c: int, density: float) -> sp.csc_matrix:
+    """A random (n × c + n) cover matrix, sorted: ``c`` random columns, then one per point, so
+    every point is coverable."""
+    m = sp.random(n, c, density=density, random_state=rng, format="csc").astype(bool)
+    m = sp.hstack([m, sp.identity(n, format="csc", dtype=bool)]).tocsc()
+    m.sort_indices()
+    return m
+
+
 def test_greedy_and_prune_on_a_hand_made_cover():
     # points 0-3; candidate 0 covers {0,1}, 1 covers {2,3}, 2 covers {0,1,2}, 3 covers {1}
     m = sp.csc_matrix(
@@ -67,9 +76,7 @@ def test_weighted_search_finds_the_cover_greedy_misses():
 
 def test_weighted_search_keeps_a_cover_and_never_grows_it_on_a_random_matrix():
     rng = np.random.default_rng(3)
-    m = sp.random(400, 120, density=0.05, random_state=rng, format="csc").astype(bool)
-    m = sp.hstack([m, sp.identity(400, format="csc", dtype=bool)]).tocsc()  # all coverable
-    m.sort_indices()
+    m = _coverable(rng, 400, 120, 0.05)
     start = greedy_cover(m)
     found = weighted_search(m, start, steps=3000, seed=1)
     assert len(found) <= len(start)
@@ -165,8 +172,7 @@ def _eager_search(m: sp.csc_matrix, start: np.ndarray, steps: int, seed: int) ->
 @pytest.mark.parametrize("seed", [2, 5])
 def test_weighted_search_weighs_lazily_exactly_as_the_eager_search_does(seed):
     rng = np.random.default_rng(seed)
-    m = sp.random(120, 40, density=0.08, random_state=rng, format="csc").astype(bool)
-    m = sp.hstack([m, sp.identity(120, format="csc", dtype=bool)]).tocsc()
+    m = _coverable(rng, 120, 40, 0.08)
     m = m[np.flatnonzero(rng.random(120) > 0.05)]  # leave some columns empty
     m = sp.vstack([m, sp.csr_matrix((3, m.shape[1]), dtype=bool)]).tocsc()  # and some rows
     m.sort_indices()
@@ -179,9 +185,7 @@ def test_weighted_search_weighs_lazily_exactly_as_the_eager_search_does(seed):
 
 def test_a_work_budget_stops_the_search_at_one_of_its_swaps():
     rng = np.random.default_rng(4)
-    m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
-    m = sp.hstack([m, sp.identity(300, format="csc", dtype=bool)]).tocsc()
-    m.sort_indices()
+    m = _coverable(rng, 300, 90, 0.06)
     start = greedy_cover(m)
     assert weighted_search(m, start, steps=500, seed=3, work=0).tolist() == sorted(start)
     free = weighted_search(m, start, steps=500, seed=3)
@@ -197,9 +201,7 @@ def test_a_work_budget_stops_the_search_at_one_of_its_swaps():
 
 def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
     rng = np.random.default_rng(6)
-    m = sp.random(300, 90, density=0.06, random_state=rng, format="csc").astype(bool)
-    m = sp.hstack([m, sp.identity(300, format="csc", dtype=bool)]).tocsc()
-    m.sort_indices()
+    m = _coverable(rng, 300, 90, 0.06)
     start = greedy_cover(m)
     single = [weighted_search(m, start, steps=200, seed=7 + k) for k in range(3)]
     assert len(min(single, key=len)) < len(single[0])  # here a later chain does better
