@@ -128,19 +128,16 @@ def _schema(model: type[BaseModel]) -> dict[str, Any]:
 @functools.cache
 def _foxglove_schema(name: str) -> dict[str, Any]:
     """An official Foxglove JSON Schema, as the scene export ships it."""
-    from vantage.scene import foxglove_schema
+    from common.foxglove import foxglove_schema
 
     schema: dict[str, Any] = json.loads(foxglove_schema(name))
     return schema
 
 
 def _software_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from common.version import __version__
 
-    try:
-        return version("vantage")
-    except PackageNotFoundError:
-        return "0.0.0"
+    return __version__
 
 
 def _git_commit() -> str:

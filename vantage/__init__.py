@@ -1,10 +1,5 @@
 """Vantage: plans robotic visual inspection of precision parts."""
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("vantage")
-except PackageNotFoundError:  # running from a source tree without installing
-    __version__ = "0.0.0"
+from common.version import __version__
 
 __all__ = ["__version__"]

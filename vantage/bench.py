@@ -29,8 +29,8 @@ import numpy as np
 
 from common.camera import CameraModel
 from common.models import PlanSettings
-from vantage.parts import PAPER_VIEWPOINTS, bundled_parts, read_manifest
-from vantage.pipeline import STAGES, plan_part
+from core.parts import PAPER_VIEWPOINTS, bundled_parts, read_manifest
+from core.pipeline import STAGES, plan_part
 
 __all__ = [
     "CLUSTER_TARGETS",
@@ -231,8 +231,8 @@ def bench_table2(
     its magnification is changed to give the table's FOV area.
     """
     from common.sampling import planning_density, poisson_disk_sample
-    from services.segmenter.fov import FovSettings, score, segment_patch
-    from vantage.shapes import TABLE2, regular_polygon
+    from core.segmentation.fov import FovSettings, score, segment_patch
+    from core.shapes import TABLE2, regular_polygon
 
     rows = []
     for name, sides, area_mm2, fov_mm2 in TABLE2:
@@ -276,7 +276,7 @@ def _warm_up(camera: CameraModel, settings: PlanSettings) -> None:
     """Plan a tiny part once per method so lazy loading (and the cover method's compiled
     kernels, loaded from numba's cache or compiled) is not charged to the first benchmarked
     part."""
-    from vantage.shapes import regular_polygon
+    from core.shapes import regular_polygon
 
     tiny = regular_polygon(6, 400e-6, name="warm-up")
     plan_part(tiny, camera, settings)
@@ -681,7 +681,7 @@ def _warm_up_cluster(
     This waits for the cluster to serve and has each worker import and warm up its libraries,
     so the measured job pays none of it.
     """
-    from vantage.parts import part_source
+    from core.parts import part_source
 
     source = part_source(_WARM_UP_PART, None)
     wanted = {f"segmenter-{i}" for i in range(segmenters)}
@@ -755,7 +755,7 @@ def _tiny_throughput(
     client: Any, log: _EventLog, camera: CameraModel, count: int, segmenters: int
 ) -> dict[str, Any]:
     """Submit ``count`` small jobs back to back; jobs per second until the last one ends."""
-    from vantage.parts import part_source
+    from core.parts import part_source
 
     source = part_source(_WARM_UP_PART, None)
     start = time.perf_counter()
@@ -893,8 +893,8 @@ def bench_cluster(
     """
     import os
 
-    from vantage import __version__
-    from vantage.parts import load_source, part_source
+    from common.version import __version__
+    from core.parts import load_source, part_source
 
     camera = camera or CameraModel.preset("paper")
     settings = settings or PlanSettings()
@@ -1047,11 +1047,11 @@ def run_bench(args: argparse.Namespace) -> int:
         wanted = set(args.parts.split(","))
         specs = [s for s in specs if s.name in wanted]
     if getattr(args, "generated", False):
-        from vantage.shapes import GENERATED
+        from core.shapes import GENERATED
 
         specs = [GENERATED[n] for n in UNSEEN]
     if args.large:
-        from vantage.shapes import GENERATED
+        from core.shapes import GENERATED
 
         specs.append(GENERATED["hollow_cylinder_100k"])
     _warm_up(camera, settings)

@@ -492,9 +492,9 @@ def main(argv: list[str] | None = None) -> int:
 def _plan(args: argparse.Namespace) -> int:
     """``vantage plan``: plan one part, write the plan (and picture), print the metrics."""
     from common.camera import load_camera
-    from vantage import __version__
-    from vantage.parts import load_source, part_source
-    from vantage.pipeline import plan_part
+    from common.version import __version__
+    from core.parts import load_source, part_source
+    from core.pipeline import plan_part
     from vantage.progress import stage_progress
 
     source = part_source(args.part, args.units)
@@ -514,7 +514,7 @@ def _plan(args: argparse.Namespace) -> int:
 
         render_plan(run, mesh, args.plot)
     if args.scene:
-        from vantage.scene import export_scene
+        from core.scene import export_scene
 
         export_scene(run, mesh, args.scene)
     from vantage.commands import summary_line

@@ -36,7 +36,7 @@ from common.wire import (
     WireError,
     decode,
 )
-from vantage.parts import PartSource
+from core.parts import PartSource
 
 __all__ = ["Client", "JobFailedError"]
 

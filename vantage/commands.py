@@ -207,7 +207,7 @@ def _run(args: argparse.Namespace) -> int:
 def _scene_captures(result: ResultReply, robot_dir: Path) -> list[Any]:
     """The executed job's captures for its Foxglove scene: pose, time and image of each step."""
     from common.execution import ExecutionReport
-    from vantage.scene import SceneCapture
+    from core.scene import SceneCapture
 
     assert result.execution_json is not None
     report = ExecutionReport.model_validate_json(result.execution_json)
@@ -273,9 +273,9 @@ def _submit(args: argparse.Namespace) -> int:
         _write_execution(result.execution_json, args)
         return 0
     from common.camera import load_camera
+    from core.parts import part_source
     from vantage.cli import plan_settings
     from vantage.client import Client
-    from vantage.parts import part_source
 
     with open_bus(_bus(args)) as bus:
         reply = Client(bus).submit(
@@ -298,9 +298,9 @@ def _submit_and_wait(
 ) -> ResultReply:
     from common.audit import AuditRecorder
     from common.camera import load_camera
+    from core.parts import part_source
     from vantage.cli import plan_settings
     from vantage.client import Client
-    from vantage.parts import part_source
 
     source = part_source(args.part, args.units)
     camera = load_camera(args.camera)
@@ -365,7 +365,7 @@ def write_plan(
     captures: Sequence[Any] = (),
 ) -> None:
     """Write a plan file and print its metrics; with ``plot`` its picture, with ``scene`` its
-    Foxglove scene (MCAP), with the ``captures`` (`vantage.scene.SceneCapture`) of its
+    Foxglove scene (MCAP), with the ``captures`` (`core.scene.SceneCapture`) of its
     execution if any."""
     plan = Plan.model_validate_json(plan_json)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -377,7 +377,7 @@ def write_plan(
 
             render_plan(run, mesh, plot)
         if scene is not None:
-            from vantage.scene import export_scene
+            from core.scene import export_scene
 
             export_scene(run, mesh, scene, job_id=job_id, captures=captures)
     print(summary_line(plan))
@@ -412,8 +412,8 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     from common.coverage import imaged_pairs, verify_coverage
     from common.raycast import RayCaster
     from common.seeding import derive_seed
-    from vantage.parts import load_source, part_source
-    from vantage.pipeline import PlanRun, cover_sample_stage, sample_stage
+    from core.parts import load_source, part_source
+    from core.pipeline import PlanRun, cover_sample_stage, sample_stage
 
     # a part planned with --repair has the repairs noted in the plan: reload it the same way
     mesh = load_source(part_source(part, units), repair=bool(plan.part.repairs))
@@ -505,7 +505,7 @@ def _audit(args: argparse.Namespace) -> int:
 
     if args.audit_command == "export-scene":
         plan = Plan.model_validate_json(args.plan.read_text())
-        from vantage.scene import export_scene
+        from core.scene import export_scene
 
         run, mesh = rebuild_run(plan, args.part, args.units)
         export_scene(run, mesh, args.out, job_id=args.job)
@@ -593,9 +593,9 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _reach(args: argparse.Namespace) -> int:
     """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle times."""
-    from services.robot_bridge.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell, reachability
-    from services.robot_bridge.collision import CollisionScene
-    from services.robot_bridge.ordering import tsp_order
+    from core.robot.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell, reachability
+    from core.robot.collision import CollisionScene
+    from core.robot.ordering import tsp_order
 
     plan = Plan.model_validate_json(args.plan.read_text())
     fixture = np.eye(4)
@@ -606,7 +606,7 @@ def _reach(args: argparse.Namespace) -> int:
     cell = Cell.with_turntable(args.turntable, fixture=fixture)
     mesh = None
     if args.flip or not args.no_collision:
-        from vantage.parts import load_source, part_source
+        from core.parts import load_source, part_source
 
         part = args.part or plan.part.name
         mesh = load_source(part_source(part, args.units), repair=bool(plan.part.repairs))

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
-    from vantage.pipeline import PlanRun
+    from core.pipeline import PlanRun
 
 __all__ = ["render_plan"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from vantage.pipeline import STAGES, Progress
+from core.pipeline import STAGES, Progress
 
 __all__ = ["stage_progress"]
 

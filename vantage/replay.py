@@ -176,7 +176,7 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
 
     Returns the verification and the recomputed plan file bytes.
     """
-    from vantage.tasks import run_task
+    from core.tasks import run_task
 
     submit = _submit_of(records, job_id)
     recorded = _recorded_outputs(records, job_id)

@@ -3,8 +3,8 @@
 sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish
 [→ execute, when the job asks for its plan to be driven on the cell]. With the cover method:
 sample → cover × (one shard per region) → finish [→ execute].
-It mirrors the stage order of `vantage.pipeline.plan_part`; the task inputs are blob hashes,
-under the names the stage functions of `vantage.tasks.run_task` read.
+It mirrors the stage order of `core.pipeline.plan_part`; the task inputs are blob hashes,
+under the names the stage functions of `core.tasks.run_task` read.
 """
 
 from __future__ import annotations

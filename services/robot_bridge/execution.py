@@ -3,7 +3,7 @@
 A *program* is the plan as the cell will take it: one step per reachable viewpoint, in visiting
 order, each with its turntable angle, joint target and LED levels; viewpoints the cell cannot
 take are listed apart with their reason and share of the surface. The *executor* runs a program
-through the driver interfaces of :mod:`services.robot_bridge.drivers`: turntable, lights,
+through the driver interfaces of :mod:`core.robot.drivers`: turntable, lights,
 joint move, capture, then the image is written and the step journalled. Steps already in the
 journal are skipped, so a redelivered task never repeats a motion already done. It announces
 every command and capture through ``emit`` (the bus adapter publishes them, and the audit trail
@@ -27,7 +27,7 @@ from pydantic import BaseModel
 
 from common.errors import ExecutionCancelledError, ExecutionError, ExecutionInterruptedError
 from common.execution import CaptureRecord, RobotAck, RobotCommand, StepReport
-from services.robot_bridge.drivers import (
+from core.robot.drivers import (
     Camera,
     LightController,
     PartFixture,
@@ -35,54 +35,16 @@ from services.robot_bridge.drivers import (
     Shot,
     Turntable,
 )
-from services.robot_bridge.image_message import encode_png
+from core.robot.image_message import encode_png
+from core.robot.lights import LedPattern
+from core.robot.motion import A_MAX, V_MAX
+from core.robot.program import Program, ProgramStep
 from services.robot_bridge.journal import Journal
-from services.robot_bridge.lights import LedPattern
-from services.robot_bridge.motion import A_MAX, V_MAX
 
-__all__ = ["Executor", "Hardware", "Program", "ProgramStep"]
+__all__ = ["Executor", "Hardware"]
 
 FloatArray = NDArray[np.float64]
 CommandName = Literal["moveJ", "turntable", "lights", "setup"]
-
-
-@dataclass(frozen=True, eq=False)
-class ProgramStep:
-    """One stop of the cell: where the turntable and arm go, how it is lit, what it images.
-
-    Attributes
-    ----------
-    step : int
-        Position in the program, 0 first; with the job id, the step's identity.
-    viewpoint_id : int
-    q : (6,) float, rad
-        Arm joints.
-    turntable_rad : float
-    setup : int
-        Index of the part's placement (``Cell.setups``): 0 upright, 1 turned over.
-    setup_name : str
-    camera_in_part : (4, 4) float
-        Part → camera optical frame at this stop (metres).
-    levels : (n,) uint8
-        LED ring levels.
-    """
-
-    step: int
-    viewpoint_id: int
-    q: FloatArray
-    turntable_rad: float
-    setup: int
-    setup_name: str
-    camera_in_part: FloatArray
-    levels: NDArray[np.uint8]
-
-
-@dataclass(frozen=True, eq=False)
-class Program:
-    """The steps of a plan's execution, in order, and where the arm parks for a setup change."""
-
-    steps: tuple[ProgramStep, ...]
-    home_q: FloatArray
 
 
 @dataclass(frozen=True)

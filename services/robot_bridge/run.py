@@ -23,24 +23,24 @@ from common.execution import ExecutionReport
 from common.jobs import JobRequest
 from common.models import Plan, Viewpoint
 from common.wire import TaskLease
-from services.robot_bridge.cell import Cell
-from services.robot_bridge.drivers import Shot
-from services.robot_bridge.execution import Executor, Hardware, ProgramStep
-from services.robot_bridge.program import CellProgram, build_program
-from vantage.tasks import TaskOutput
+from core.robot.cell import Cell
+from core.robot.drivers import Shot
+from core.robot.program import CellProgram, ProgramStep, build_program
+from core.tasks import TaskOutput
+from services.robot_bridge.execution import Executor, Hardware
 
 if TYPE_CHECKING:
     from common.camera import CameraModel
     from common.mesh import InspectionMesh
     from common.raycast import RayCaster
-    from services.robot_bridge.lights import LedRing
+    from core.robot.lights import LedRing
 
 __all__ = ["execute_job", "make_hardware", "segment_lighting"]
 
 
 def make_hardware(q_start: object, *, speedup: float) -> Hardware:
     """The simulated cell: UR5e, turntable, camera rendering the part, 384-LED ring."""
-    from services.robot_bridge.sim import (
+    from core.robot.sim import (
         SimCamera,
         SimFixture,
         SimLights,
@@ -72,9 +72,9 @@ def execute_job(
     from threadpoolctl import threadpool_limits
 
     from common.raycast import RayCaster
-    from services.robot_bridge.captures import recorded_points
-    from vantage.parts import PartSource, load_source
-    from vantage.pipeline import verification_sample
+    from core.parts import PartSource, load_source
+    from core.pipeline import verification_sample
+    from core.robot.captures import recorded_points
 
     request = JobRequest.from_bytes(fetch(task.blobs["request"]))
     settings = request.execute
@@ -171,8 +171,8 @@ def segment_lighting(
     The segment is taken from a coarse geometric preview from the viewpoint: the surface it
     shows in focus, with its face normals, in the camera frame.
     """
-    from services.robot_bridge.lights import LedPattern, adaptive_pattern
-    from services.robot_bridge.render import image_geometry, to_camera, viewpoint_pose
+    from core.robot.lights import LedPattern, adaptive_pattern
+    from core.robot.render import image_geometry, to_camera, viewpoint_pose
 
     pose = viewpoint_pose(viewpoint)
     frame = image_geometry(mesh, camera, pose, caster=caster, resolution_px=preview_px)
@@ -189,7 +189,7 @@ def _planned_mask(
 ) -> NDArray[np.bool_]:
     """The verification points the plan's own check counts as covered."""
     from common.coverage import verify_coverage
-    from vantage.pipeline import verification_seed
+    from core.pipeline import verification_seed
 
     positions = np.array([v.position for v in plan.viewpoints])
     directions = np.array([v.direction for v in plan.viewpoints])

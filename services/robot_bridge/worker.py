@@ -55,11 +55,11 @@ def main(config: BridgeConfig) -> int:
 def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
     """The execute task's compute function, bound to this cell's hardware and bus."""
     from common.signals import shutdown_event
-    from services.robot_bridge.cell import HOME_Q
+    from core.robot.cell import HOME_Q
+    from core.scene import SceneCapture, capture_messages
     from services.robot_bridge.execution import Executor, Hardware
     from services.robot_bridge.journal import Journal
     from services.robot_bridge.run import execute_job, make_hardware
-    from vantage.scene import SceneCapture, capture_messages
 
     hardware: Hardware = make_hardware(HOME_Q, speedup=config.speedup)
     journal = Journal(config.state_dir)

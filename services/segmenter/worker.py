@@ -15,7 +15,7 @@ STAGES = ("sample", "planar", "fov", "cover")
 
 def main(config: WorkerConfig) -> int:
     """Serve segmentation tasks until SIGTERM; any number of segmenters may run at once."""
-    from vantage.tasks import run_task
+    from core.tasks import run_task
 
     def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
         return run_task(task.stage, task.shard, task.blobs, fetch)

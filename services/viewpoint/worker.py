@@ -18,9 +18,9 @@ STAGES = ("finish",)
 
 def main(config: WorkerConfig) -> int:
     """Serve viewpoint tasks until SIGTERM."""
-    from vantage.pipeline import PlanRun
-    from vantage.scene import export_scene
-    from vantage.tasks import run_task
+    from core.pipeline import PlanRun
+    from core.scene import export_scene
+    from core.tasks import run_task
 
     def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
         result = run_task(task.stage, task.shard, task.blobs, fetch)

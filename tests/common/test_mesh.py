@@ -13,8 +13,9 @@ import trimesh
 
 from common.errors import MeshLoadError, MeshValidationError, UnitsError
 from common.mesh import InspectionMesh, MeshReport, load_mesh, mesh_from_arrays
+from core.parts import DATA_DIR
 
-PARTS_DIR = Path(__file__).resolve().parents[2] / "vantage" / "data" / "parts"
+PARTS_DIR = DATA_DIR
 MANIFEST = json.loads((PARTS_DIR / "parts.json").read_text())
 
 # A tetrahedron with 10 mm legs, wound outward, in metres.

@@ -15,12 +15,12 @@ import pytest
 from common.bus import Bus, BusConfig, open_bus
 from common.camera import CameraModel
 from common.models import PlanSettings
+from common.version import __version__
 from common.wire import Event, SubmitRequest, decode
-from vantage import __version__
+from core.parts import PartSource, load_source, part_source
+from core.pipeline import plan_part
 from vantage.client import Client
 from vantage.cluster import GroupSpec, LocalCluster, free_port
-from vantage.parts import PartSource, load_source, part_source
-from vantage.pipeline import plan_part
 
 #: Small enough to plan in about a second, with several planar patches (fov shards).
 FAST = PlanSettings(points_per_fov=40, verify_points_per_mm2=4)

@@ -22,9 +22,9 @@ from common.wire import (
     SubmitReply,
     WireError,
 )
+from core.parts import PartSource, part_source
 from tests.integration.conftest import FAST, in_process_plan, submit_request
 from vantage.client import Client, JobFailedError
-from vantage.parts import PartSource, part_source
 from vantage.replay import load_records, verify
 
 

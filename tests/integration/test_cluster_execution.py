@@ -9,7 +9,7 @@ from common.audit import read_audit
 from common.camera import CameraModel
 from common.execution import ExecuteSettings, ExecutionReport
 from common.models import Plan, PlanSettings
-from vantage.parts import part_source
+from core.parts import part_source
 
 
 def test_hollow_cylinder_executes_and_a_killed_bridge_repeats_no_capture(

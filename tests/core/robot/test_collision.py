@@ -1,0 +1,172 @@
+"""Collision checks on known poses: the forearm through the part, an arm above it, a wrist under
+the table, a sweep through the part between clear end points, and the distance primitives."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from core.robot.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell
+from core.robot.collision import CollisionScene, FixtureBody, segment_distance
+from core.robot.kinematics import DH_A, DH_D, forward, link_frames
+from core.shapes import hollow_cylinder
+
+
+#: q2 that puts the elbow (and, with q3 = −q2, the whole forearm) at height z (m), arm along +x.
+def level(z: float) -> float:
+    return math.asin((DH_D[0] - z) / -DH_A[1])
+
+
+#: Height (m) of the default fixture top, where the part stands.
+TOP = DEFAULT_FIXTURE_M[2]
+
+#: Arm turned to base +x (q1 = π), forearm level 0.025 m above the fixture top: through the
+#: default part (standing on the fixture at (0.45, 0, 0.30) m, tube 0.05 m high), wrist up.
+THROUGH = np.array([math.pi, level(TOP + 0.025), -level(TOP + 0.025), math.pi / 2, -math.pi / 2, 0])
+
+
+@pytest.fixture(scope="module")
+def scene() -> CollisionScene:
+    return CollisionScene.for_cell(Cell(), hollow_cylinder())
+
+
+def test_link_frames_end_at_the_flange_and_keep_batch_shape():
+    q = np.random.default_rng(0).uniform(-3, 3, (4, 5, 6))
+    frames = link_frames(q)
+    assert frames.shape == (4, 5, 7, 4, 4)
+    np.testing.assert_allclose(frames[..., 6, :, :], forward(q), atol=1e-12)
+    np.testing.assert_array_equal(frames[..., 0, :, :], np.broadcast_to(np.eye(4), (4, 5, 4, 4)))
+    # the DH origins by hand at q = 0: shoulder on the base axis, then a2, a3 along −x, d4 along −y
+    origins = link_frames(np.zeros(6))[:, :3, 3]
+    np.testing.assert_allclose(origins[1], (0, 0, 0.1625), atol=1e-12)
+    np.testing.assert_allclose(origins[3], (-0.8172, 0, 0.1625), atol=1e-12)
+    np.testing.assert_allclose(origins[4], (-0.8172, -0.1333, 0.1625), atol=1e-12)
+
+
+def test_segment_distance_matches_dense_sampling():
+    rng = np.random.default_rng(1)
+    p1, q1, p2, q2 = rng.normal(size=(4, 50, 3))
+    q1[:10] = p1[:10]  # some point-like segments
+    q2[5:15] = p2[5:15] + 1e-3 * (q1[5:15] - p1[5:15])  # nearly parallel, short
+    t = np.linspace(0, 1, 201)
+    a = p1[:, None] + t[:, None] * (q1 - p1)[:, None]  # (50, 201, 3)
+    b = p2[:, None] + t[:, None] * (q2 - p2)[:, None]
+    brute = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=-1).min(axis=(1, 2))
+    got = segment_distance(p1, q1, p2, q2)
+    assert np.all(got <= brute + 1e-12)
+    np.testing.assert_allclose(got, brute, atol=1.5e-2)  # sampling step/2
+    # crossing segments touch; parallel ones keep their gap
+    assert segment_distance([-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0]) == pytest.approx(0)
+    assert segment_distance([0, 0, 0], [1, 0, 0], [0, 0.3, 0], [1, 0.3, 0]) == pytest.approx(0.3)
+
+
+def test_fixture_signed_distance_by_hand():
+    pts = np.array([[0, 0, -0.02], [0.1, 0, -0.02], [0, 0, 0.05], [0.0, 0.0, -0.06]])
+    cyl = FixtureBody("cylinder", width_m=0.06).signed_distance(pts, bottom_z_m=-0.05)
+    np.testing.assert_allclose(cyl, [-0.02, 0.07, 0.05, 0.01], atol=1e-12)
+    box = FixtureBody("box", width_m=0.06, depth_m=0.2).signed_distance(pts, bottom_z_m=-0.05)
+    np.testing.assert_allclose(box, [-0.02, 0.07, 0.05, 0.01], atol=1e-12)
+    corner = FixtureBody("box").signed_distance(np.array([0.04, 0.04, 0.0]), -0.05)
+    assert corner == pytest.approx(math.hypot(0.01, 0.01))
+
+
+def test_forearm_through_the_part_collides_with_it(scene):
+    res = scene.check(THROUGH).item()
+    assert res.colliding
+    assert res.pair == "forearm–part"
+    assert res.clearance_m < -0.04  # the axis crosses the wall: about minus the radius
+    # without the part the same pose only grazes the fixture top
+    bare = CollisionScene.for_cell(Cell()).check(THROUGH).item()
+    assert bare.pair == "forearm–fixture"
+
+
+def test_the_same_arm_above_the_part_is_clear(scene):
+    above = THROUGH.copy()
+    above[1], above[2] = level(TOP + 0.25), -level(TOP + 0.25)
+    res = scene.check(above).item()
+    assert not res.colliding
+    assert res.clearance_m >= scene.margin_m
+    assert not scene.check(HOME_Q).item().colliding
+
+
+def test_table_catches_a_wrist_below_it():
+    # arm toward base −x, forearm level at z = 0.1 m, q4 = 0 points wrist 2 straight down: it
+    # ends d5 = 0.0997 m lower, at z = 0.0003 m, and its 0.045 m radius reaches under z = 0
+    low = np.array([0.0, level(0.1), -level(0.1), 0.0, 0.0, 0.0])
+    scene = CollisionScene.for_cell(Cell())
+    res = scene.check(low).item()
+    assert res.colliding
+    assert res.pair in ("wrist 2–table", "wrist 3–table")  # wrist 3 lies level at that end
+    assert res.clearance_m == pytest.approx(0.1 - DH_D[4] - 0.045, abs=1e-9)
+    no_table = CollisionScene.for_cell(Cell(), table_z_m=None).check(low).item()
+    assert not no_table.colliding
+    # a raised table catches more
+    assert CollisionScene.for_cell(Cell(), table_z_m=0.02).check(low).item().clearance_m == (
+        pytest.approx(res.clearance_m - 0.02, abs=1e-9)
+    )
+
+
+def test_path_check_finds_the_collision_in_the_middle_of_a_move(scene):
+    start, end = THROUGH.copy(), THROUGH.copy()
+    start[0], end[0] = math.pi - 0.8, math.pi + 0.8  # swing the low forearm across the part
+    assert not scene.check(start).item().colliding
+    assert not scene.check(end).item().colliding
+    path = scene.check_path(start, end, step_m=0.01)
+    assert path.colliding
+    assert 0.0 < path.first_t < 0.5  # before the arm plane reaches the part's centre at 0.5
+    assert path.pair.endswith("–part")
+    assert path.min_clearance_m < 0
+    assert scene.check(path.first_q).item().colliding
+    # the sample before it is clear, and no body point moved more than step_m between samples
+    t = np.linspace(0, 1, path.samples)
+    qs = start + t[:, None] * (end - start)
+    assert not scene.check(qs[path.first_index - 1]).item().colliding
+    origins = link_frames(qs)[:, :, :3, 3]
+    assert np.linalg.norm(np.diff(origins, axis=0), axis=-1).max() <= path.step_m
+    assert path.step_m <= 0.01
+    # the same move high above the part is clear
+    high_a, high_b = start.copy(), end.copy()
+    high_a[1:3] = high_b[1:3] = level(TOP + 0.25), -level(TOP + 0.25)
+    clear = scene.check_path(high_a, high_b)
+    assert not clear.colliding and clear.first_index == -1 and clear.first_q == ()
+
+
+def test_turntable_angle_turns_the_part():
+    # a low box fixture (top 0.05 m above the table), long along fixture x: turned by 90° it
+    # reaches out along base y instead
+    low = np.eye(4)
+    low[:3, 3] = (0.45, 0.0, 0.05)
+    box = CollisionScene.for_cell(Cell(fixture=low), fixture_body=FixtureBody("box", 0.4, 0.02))
+    arm = THROUGH.copy()
+    arm[1], arm[2] = level(0.075), -level(0.075)
+    arm[0] = math.pi - 0.45  # forearm passing at ~0.2 m along base −y near the part x
+    at0, at90 = box.check(np.stack([arm, arm]), [0.0, math.pi / 2]).clearance_m
+    assert at90 < at0
+
+
+def test_batch_of_ten_thousand_configurations_is_fast(scene):
+    q = np.random.default_rng(2).uniform(-math.pi, math.pi, (10_000, 6))
+    start = time.perf_counter()
+    res = scene.check(q)
+    elapsed = time.perf_counter() - start
+    print(f"collision check of 10 000 configurations: {elapsed * 1e3:.0f} ms")
+    assert res.colliding.shape == (10_000,)
+    assert 0 < res.colliding.mean() < 1
+    singles = [scene.check(q[i]).item() for i in range(0, 10_000, 1000)]
+    assert [s.colliding for s in singles] == list(res.colliding[::1000])
+
+
+def test_batched_move_checks_agree_with_the_single_path_check(scene):
+    from core.robot.routing import check_moves
+
+    start, end = THROUGH.copy(), THROUGH.copy()
+    start[0], end[0] = math.pi - 0.8, math.pi + 0.8  # through the part
+    high_a, high_b = start.copy(), end.copy()
+    high_a[1:3] = high_b[1:3] = level(TOP + 0.25), -level(TOP + 0.25)  # over it
+    moves = check_moves(scene, [start, high_a, end], [end, high_b, start], 0.0)
+    assert moves.clear.tolist() == [False, True, False]
+    assert moves.pair[0] == scene.check_path(start, end).pair and moves.pair[1] == ""
+    assert moves.pair[2] == scene.check_path(end, start).pair
