@@ -73,6 +73,8 @@ __all__ = [
     "sample_stage",
     "verification_sample",
     "verification_seed",
+    "verify_plan",
+    "verify_views",
     "views_stage",
 ]
 
@@ -545,19 +547,47 @@ def _order_and_verify(
         )
         order = traversal_order(positions, directions, regions, band_m=camera.fov_radius_m)
     with timer("coverage"):
-        coverage = verify_coverage(
-            mesh,
-            positions,
-            directions,
-            camera,
-            caster,
-            max_incidence_rad=math.radians(settings.max_incidence_deg),
-            density_per_m2=settings.verify_points_per_mm2 * 1e6,
-            seed=verification_seed(settings),
-            footprint=settings.footprint,
-            ups=ups,
-        )
+        coverage = verify_views(mesh, caster, positions, directions, ups, camera, settings)
     return regions, order, coverage
+
+
+def verify_views(
+    mesh: InspectionMesh,
+    caster: RayCaster,
+    positions: np.ndarray,
+    directions: np.ndarray,
+    ups: np.ndarray,
+    camera: CameraModel,
+    settings: PlanSettings,
+) -> CoverageReport:
+    """The verified coverage of views planned with ``settings``: the plan's footprint and
+    incidence limit on the independent verification sample. The one place a plan's coverage
+    check is assembled: the planner, a rebuilt plan's pictures and the robot bridge use it."""
+    return verify_coverage(
+        mesh,
+        positions,
+        directions,
+        camera,
+        caster,
+        max_incidence_rad=math.radians(settings.max_incidence_deg),
+        density_per_m2=settings.verify_points_per_mm2 * 1e6,
+        seed=verification_seed(settings),
+        footprint=settings.footprint,
+        ups=ups,
+    )
+
+
+def verify_plan(plan: Plan, mesh: InspectionMesh, caster: RayCaster) -> CoverageReport:
+    """`verify_views` of a plan's viewpoints, with its camera and settings."""
+    return verify_views(
+        mesh,
+        caster,
+        np.array([v.position for v in plan.viewpoints]).reshape(-1, 3),
+        np.array([v.direction for v in plan.viewpoints]).reshape(-1, 3),
+        np.array([v.up for v in plan.viewpoints]).reshape(-1, 3),
+        plan.camera,
+        plan.settings,
+    )
 
 
 def verification_seed(settings: PlanSettings) -> int:

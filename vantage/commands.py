@@ -409,11 +409,10 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     with the plan's seed), each point's viewpoint and the verified coverage of its poses."""
     import math
 
-    from common.coverage import imaged_pairs, verify_coverage
+    from common.coverage import imaged_pairs
     from common.raycast import RayCaster
-    from common.seeding import derive_seed
     from core.parts import load_source, part_source
-    from core.pipeline import PlanRun, cover_sample_stage, sample_stage
+    from core.pipeline import PlanRun, cover_sample_stage, sample_stage, verify_plan
 
     # a part planned with --repair has the repairs noted in the plan: reload it the same way
     mesh = load_source(part_source(part, units), repair=bool(plan.part.repairs))
@@ -427,18 +426,7 @@ def rebuild_run(plan: Plan, part: str, units: str | None) -> tuple[Any, Any]:
     footprint = plan.settings.footprint
     caster = RayCaster.for_mesh(mesh)
     max_inc = math.radians(plan.settings.max_incidence_deg)
-    coverage = verify_coverage(
-        mesh,
-        positions,
-        directions,
-        plan.camera,
-        caster,
-        max_incidence_rad=max_inc,
-        density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
-        seed=derive_seed(plan.settings.seed, 5),
-        footprint=footprint,
-        ups=ups,
-    )
+    coverage = verify_plan(plan, mesh, caster)
     views, points = imaged_pairs(
         positions,
         directions,

@@ -9,7 +9,6 @@ in some image, against the plan's verified coverage.
 from __future__ import annotations
 
 import hashlib
-import math
 import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -73,7 +72,7 @@ def execute_job(
 
     from common.raycast import RayCaster
     from core.parts import PartSource, load_source
-    from core.pipeline import verification_sample
+    from core.pipeline import verification_sample, verify_plan
     from core.robot.captures import recorded_points
 
     request = JobRequest.from_bytes(fetch(task.blobs["request"]))
@@ -132,7 +131,7 @@ def execute_job(
     seen = np.zeros(len(sample), dtype=bool)
     for ids in covered.values():
         seen[ids] = True
-    planned = _planned_mask(plan, mesh, caster, camera)
+    planned = verify_plan(plan, mesh, caster).covered  # what the plan's own check covers
     executed = float(seen.mean()) if len(seen) else 0.0
     report = ExecutionReport(
         job_id=task.job_id,
@@ -182,26 +181,3 @@ def segment_lighting(
     points, normals = to_camera(pose, frame.points_m[seen], mesh.face_normals[frame.face_ids[seen]])
     assert normals is not None
     return adaptive_pattern(ring, points, normals).levels
-
-
-def _planned_mask(
-    plan: Plan, mesh: InspectionMesh, caster: RayCaster, camera: CameraModel
-) -> NDArray[np.bool_]:
-    """The verification points the plan's own check counts as covered."""
-    from common.coverage import verify_coverage
-    from core.pipeline import verification_seed
-
-    positions = np.array([v.position for v in plan.viewpoints])
-    directions = np.array([v.direction for v in plan.viewpoints])
-    return verify_coverage(
-        mesh,
-        positions,
-        directions,
-        camera,
-        caster,
-        max_incidence_rad=math.radians(plan.settings.max_incidence_deg),
-        density_per_m2=plan.settings.verify_points_per_mm2 * 1e6,
-        seed=verification_seed(plan.settings),
-        footprint=plan.settings.footprint,
-        ups=np.array([v.up for v in plan.viewpoints]),
-    ).covered
