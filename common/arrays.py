@@ -17,13 +17,14 @@ _MAGIC = b"VNTA1"
 
 def pack_arrays(arrays: dict[str, np.ndarray], meta: dict[str, object] | None = None) -> bytes:
     """Serialise named arrays and a JSON-able ``meta`` dict to bytes."""
-    header: dict[str, object] = {"meta": meta or {}, "arrays": []}
+    entries: list[dict[str, object]] = []
+    header = {"meta": meta or {}, "arrays": entries}
     chunks = []
     offset = 0
     for name in sorted(arrays):
         data = np.ascontiguousarray(arrays[name])
         raw = data.tobytes()
-        header["arrays"].append(  # type: ignore[union-attr]
+        entries.append(
             {"name": name, "dtype": data.dtype.str, "shape": list(data.shape), "offset": offset}
         )
         chunks.append(raw)

@@ -33,6 +33,7 @@ from typing import Any, Literal
 from pydantic import BaseModel
 
 from common import execution, wire
+from common.errors import VantageError
 
 __all__ = ["AuditRecord", "AuditRecorder", "read_audit", "recover", "topic_for"]
 
@@ -344,8 +345,8 @@ def _scan(path: str | Path) -> Iterator[Any]:
             ) from exc
 
 
-class CutError(Exception):
-    """The file ends in the middle of a record."""
+class CutError(VantageError):
+    """Raised when an audit file ends in the middle of a record (its writer was killed)."""
 
 
 def read_audit(

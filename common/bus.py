@@ -136,14 +136,14 @@ class Bus:
         while True:
             remaining = deadline - time.monotonic()
             for answer in self._session.get(key, payload=payload, timeout=max(remaining, 0.01)):
-                if answer.ok is not None:
-                    data = answer.ok.payload.to_bytes()
+                sample, error = answer.ok, answer.err
+                if sample is not None:
+                    data = sample.payload.to_bytes()
                     if self.recorder:
                         self.recorder.record(key, data, "received", reply=True, sequence=seq)
                     return data
-                raise WireError(
-                    ErrorReply(error="internal", message=answer.err.payload.to_string())
-                )
+                assert error is not None  # a reply holds either a sample or an error
+                raise WireError(ErrorReply(error="internal", message=error.payload.to_string()))
             if time.monotonic() + 0.1 >= deadline:
                 raise NoReplyError(
                     f"no reply on {key} within {timeout_s:.1f} s: is the service running?"

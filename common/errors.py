@@ -1,6 +1,6 @@
 """Vantage's error types: one base, one subclass per concern.
 
-Tree::
+Tree (errors defined next to what raises them name their module)::
 
     VantageError
     ├── MeshError                  the input mesh cannot be used as given
@@ -9,9 +9,14 @@ Tree::
     ├── UnitsError                 unknown unit, or a size implausible for the unit given
     ├── CameraError                an inconsistent or unreadable camera description
     ├── PlanningError              a stage could not produce a valid result
-    └── ExecutionError             a plan's execution on the cell stopped short
-        ├── ExecutionCancelledError    the job was cancelled; the arm is stopped
-        └── ExecutionInterruptedError  the bridge is shutting down; resumable
+    ├── ExecutionError             a plan's execution on the cell stopped short
+    │   ├── ExecutionCancelledError    the job was cancelled; the arm is stopped
+    │   └── ExecutionInterruptedError  the bridge is shutting down; resumable
+    ├── WireError                  common.wire: a refused request or a malformed message; retryable
+    ├── NoReplyError               common.bus: no reply in time; retryable
+    ├── CutError                   common.audit: an audit file ends inside a record
+    ├── JobFailedError             vantage.client: a job ended failed or cancelled
+    └── CommandError               vantage.commands: a cluster command cannot do what was asked
 
 Each error keeps its facts as fields and builds its message from them, so handlers and audit
 logs can read them without parsing text. ``retryable`` tells a job queue whether trying the

@@ -9,7 +9,7 @@ radians, seconds, unless a name says otherwise (``_ns``, ``_deg``, ``_mm2``).
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -25,7 +25,7 @@ __all__ = [
     "UnreachableView",
 ]
 
-EXECUTION_SCHEMA = "vantage.execution"
+EXECUTION_SCHEMA: Final = "vantage.execution"
 
 Vec = tuple[float, ...]
 

@@ -5,7 +5,7 @@ Lengths are metres and angles radians unless a field's name says otherwise (``_m
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
@@ -22,8 +22,8 @@ __all__ = [
     "Viewpoint",
 ]
 
-PLAN_SCHEMA = "vantage.plan"
-PLAN_VERSION = 1
+PLAN_SCHEMA: Final = "vantage.plan"
+PLAN_VERSION: Final = 1
 
 Vec3 = tuple[float, float, float]
 SearchMethod = Literal["auto", "bo", "exp"]

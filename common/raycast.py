@@ -10,6 +10,8 @@ import numpy as np
 from common.types import Bools, Points
 
 if TYPE_CHECKING:
+    import open3d as o3d
+
     from common.mesh import InspectionMesh
 
 __all__ = ["RayCaster", "RayHits"]
@@ -42,13 +44,18 @@ class RayCaster:
     def __init__(self, vertices: Points, faces: np.ndarray) -> None:
         import open3d as o3d
 
+        self._o3c = o3d.core
         self._offset = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor((vertices - self._offset).astype(np.float32)),
-            o3d.core.Tensor(faces.astype(np.uint32)),
+            self._tensor((vertices - self._offset).astype(np.float32)),
+            self._tensor(faces.astype(np.uint32)),
         )
-        self._o3c = o3d.core
+
+    def _tensor(self, array: np.ndarray) -> o3d.core.Tensor:
+        """A copy of ``array`` as an open3d tensor of the same dtype, on the CPU."""
+        # open3d's stubs make dtype and device required; they default to None (these) at run time
+        return self._o3c.Tensor(array)  # type: ignore[call-overload]
 
     @classmethod
     def for_mesh(cls, mesh: InspectionMesh) -> RayCaster:
@@ -60,7 +67,7 @@ class RayCaster:
         if len(origins) == 0:
             return np.empty(0)
         rays = np.hstack([origins - self._offset, directions]).astype(np.float32)
-        hits = self._scene.cast_rays(self._o3c.Tensor(rays))
+        hits = self._scene.cast_rays(self._tensor(rays))
         return hits["t_hit"].numpy().astype(np.float64)
 
     @property
@@ -83,7 +90,7 @@ class RayCaster:
         origin relative to `centre_m`, then the segment; for kernels that write them directly."""
         if len(rays) == 0:
             return np.zeros(0, bool)
-        return self._scene.test_occlusions(self._o3c.Tensor(rays), tfar=1.0).numpy()
+        return self._scene.test_occlusions(self._tensor(rays), tfar=1.0).numpy()
 
     def cast(self, origins: Points, directions: Points) -> RayHits:
         """Distance to, and triangle of, the first hit along each unit ray.
@@ -95,7 +102,7 @@ class RayCaster:
         if len(origins) == 0:
             return RayHits(np.empty(0), np.empty(0, np.int64))
         rays = np.hstack([origins - self._offset, directions]).astype(np.float32)
-        hits = self._scene.cast_rays(self._o3c.Tensor(rays))
+        hits = self._scene.cast_rays(self._tensor(rays))
         distances = hits["t_hit"].numpy().astype(np.float64)
         faces = hits["primitive_ids"].numpy().astype(np.int64)
         # open3d marks a miss with t = inf and the id 2³² - 1
@@ -118,6 +125,6 @@ class RayCaster:
 
     def closest_faces(self, points: Points) -> np.ndarray:
         """Index of the triangle nearest each point, (n,) int64."""
-        query = self._o3c.Tensor((points - self._offset).astype(np.float32))
+        query = self._tensor((points - self._offset).astype(np.float32))
         result = self._scene.compute_closest_points(query)
         return result["primitive_ids"].numpy().astype(np.int64)

@@ -1,4 +1,4 @@
-"""Per-segment geometry over labelled points: centroids, mean normals, depth extents, nominal views.
+"""Per-segment geometry over labelled points: centroids, mean normals, depth extents, centres.
 
 Both segmentation stages and viewpoint placement reduce labelled points the same way, so this
 lives here once, vectorised over all segments with ``np.bincount``-style reductions.
@@ -11,11 +11,9 @@ from functools import cached_property
 
 import numpy as np
 
-from common.camera import CameraModel
-from common.imaging import paired_view_masks
-from common.types import Bools, Labels, Points, Vectors
+from common.types import Labels, Points, Vectors
 
-__all__ = ["SegmentFrames", "group_sum", "segment_fit", "segment_frames"]
+__all__ = ["SegmentFrames", "group_sum", "segment_frames"]
 
 
 def group_sum(values: np.ndarray, labels: Labels, k: int) -> np.ndarray:
@@ -29,7 +27,7 @@ def group_sum(values: np.ndarray, labels: Labels, k: int) -> np.ndarray:
 
 @dataclass
 class SegmentFrames:
-    """Where each segment would be imaged from: one row per segment. Treat as read-only."""
+    """Each segment's frame: centroid, viewing axis, depth range; one row per segment. Read-only."""
 
     centroids: Points  # (k, 3), metres
     axes: Vectors  # (k, 3), unit mean normals (outward); the camera looks along -axis
@@ -50,18 +48,6 @@ class SegmentFrames:
     def depth_extent(self) -> np.ndarray:
         """Extent (m) of each segment along its own viewing axis."""
         return self.depth_max - self.depth_min
-
-    def positions(self, camera: CameraModel) -> Points:
-        """Camera centres: over the segment's least enclosing circle, a stand-off from its
-        mid-depth plane.
-
-        Centring the focal plane on the middle of the depth range, rather than on the centroid,
-        lets every segment whose extent fits the DOF lie inside the DOF band; centring the view on
-        the least enclosing circle rather than the centroid lets every segment whose points span
-        less than the FOV circle fit in it.
-        """
-        mid = (self.depth_min + self.depth_max) / 2
-        return self.centres + self.axes * (mid + camera.standoff_m)[:, None]
 
 
 def segment_frames(points: Points, normals: Vectors, labels: Labels, k: int) -> SegmentFrames:
@@ -127,32 +113,3 @@ def _enclosing_centres(
     _, radius = farthest(offset)
     offset[radius > start_radius] = 0.0
     return centroids + offset
-
-
-def segment_fit(
-    points: Points,
-    normals: Vectors,
-    labels: Labels,
-    k: int,
-    camera: CameraModel,
-    *,
-    max_incidence_rad: float,
-    fov_margin_m: float = 0.0,
-) -> tuple[Bools, SegmentFrames]:
-    """Test each point against its own segment's nominal viewpoint (occlusion aside).
-
-    Returns the (n,) mask of points imaged in FOV, in focus and within the incidence limit, and
-    the segment frames it used.
-    """
-    frames = segment_frames(points, normals, labels, k)
-    positions = frames.positions(camera)
-    masks = paired_view_masks(
-        positions[labels],
-        -frames.axes[labels],
-        points,
-        normals,
-        camera,
-        max_incidence_rad=max_incidence_rad,
-        fov_margin_m=fov_margin_m,
-    )
-    return masks.imaged, frames

@@ -7,11 +7,12 @@ field's name says otherwise; times are seconds (``_s``) or milliseconds (``_ms``
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from common.camera import CameraModel
+from common.errors import VantageError
 from common.execution import ExecuteSettings
 from common.models import PlanSettings
 
@@ -34,6 +35,7 @@ __all__ = [
     "LeaseRequest",
     "RedriveRequest",
     "ResultReply",
+    "Stage",
     "StatusRequest",
     "SubmitReply",
     "SubmitRequest",
@@ -42,7 +44,7 @@ __all__ = [
     "decode",
 ]
 
-WIRE_VERSION = 1
+WIRE_VERSION: Final = 1
 #: Outputs up to this size travel inside the complete request instead of a blob put.
 INLINE_BLOB_BYTES = 256 * 1024
 #: Largest message a service accepts (mesh files travel inline in a submit, base64).
@@ -235,8 +237,11 @@ class ErrorReply(Message):
     message: str
 
 
-class WireError(Exception):
+class WireError(VantageError):
     """Raised when bytes from the bus are not the message expected (kept as an `ErrorReply`)."""
+
+    #: A refused or garbled exchange may go through on another attempt (a blob arrives late).
+    retryable = True
 
     def __init__(self, reply: ErrorReply) -> None:
         self.reply = reply

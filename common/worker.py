@@ -32,6 +32,7 @@ from common.wire import (
     Heartbeat,
     LeaseReply,
     LeaseRequest,
+    Stage,
     TaskLease,
     WireError,
 )
@@ -62,7 +63,7 @@ class WorkerConfig:
 
     bus: BusConfig
     kind: str
-    stages: tuple[str, ...]
+    stages: tuple[Stage, ...]
     worker_id: str
     #: How long one lease query waits for work at the dispatcher (ms).
     wait_ms: int = 2_000
@@ -123,7 +124,7 @@ class Worker:
         beat.start()
         request = LeaseRequest(
             worker_id=self.worker_id,
-            stages=self.config.stages,  # type: ignore[arg-type]
+            stages=self.config.stages,
             wait_ms=self.config.wait_ms,
         )
         self._lease_request = request
@@ -250,6 +251,12 @@ def _unbound(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
     raise RuntimeError("worker compute used before the factory made it")
 
 
+def _stop_on(event: threading.Event, worker: Worker) -> None:
+    """Stop ``worker`` once ``event`` is set (a shutdown signal arrived)."""
+    event.wait()
+    worker.stop()
+
+
 def run_worker(
     config: WorkerConfig,
     compute: Compute | None = None,
@@ -277,7 +284,7 @@ def run_worker(
             worker = Worker(bus, config, compute or _unbound)
             if factory is not None:
                 worker.compute = factory(bus, worker)
-            watcher = threading.Thread(target=lambda: (stop.wait(), worker.stop()), daemon=True)
+            watcher = threading.Thread(target=_stop_on, args=(stop, worker), daemon=True)
             watcher.start()
             worker.run()
     finally:

@@ -121,9 +121,11 @@ def part_source(part: str, units: str | None) -> PartSource:
     """Read a part given on the command line into bytes; generated parts are exported as PLY."""
     spec, generated = resolve(part, units)
     if generated:
+        from trimesh.exchange.ply import export_ply
+
         from core.shapes import GENERATED
 
-        data = GENERATED[spec.name]().to_trimesh().export(file_type="ply")
+        data = export_ply(GENERATED[spec.name]().to_trimesh())  # binary PLY
         return PartSource(spec.name, f"{spec.name}.ply", data, "m")
     try:
         data = spec.path.read_bytes()

@@ -231,8 +231,10 @@ def _point_cloud(run: PlanRun, stamp: dict[str, int]) -> dict[str, Any]:
     packed["x"], packed["y"], packed["z"] = points[:, 0], points[:, 1], points[:, 2]
     packed["red"], packed["green"], packed["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     packed["alpha"] = 255
+    layout = _POINT_DTYPE.fields
+    assert layout is not None  # a structured dtype: every field has its offset
     fields = [
-        {"name": name, "offset": _POINT_DTYPE.fields[name][1], "type": kind}
+        {"name": name, "offset": layout[name][1], "type": kind}
         for name, kind in (
             ("x", _FLOAT32),
             ("y", _FLOAT32),
@@ -370,10 +372,6 @@ def export_scene(
     capture at its own; ``job_id``, when given, goes into the metadata record. The
     file is written beside ``path`` and moved into place, so a failed export leaves none.
     """
-    from mcap.writer import CompressionType, Writer
-
-    from common.version import __version__
-
     if isinstance(run_or_plan, Plan):
         plan, run = run_or_plan, None
     else:
@@ -403,6 +401,13 @@ def export_scene(
     timed = [(time_ns, topic, message) for topic, message in messages]
     for capture in captures:
         timed += [(capture.time_ns, t, m) for t, m in capture_messages(capture)]
+    return _write_mcap(Path(path), timed, _metadata(plan, run, job_id))
+
+
+def _metadata(plan: Plan, run: PlanRun | None, job_id: str | None) -> dict[str, str]:
+    """The scene's metadata record: the part, the camera, the viewpoints and the job."""
+    from common.version import __version__
+
     metadata = {
         "part": plan.part.name,
         "part_sha256": plan.part.sha256,
@@ -416,8 +421,18 @@ def export_scene(
     }
     if job_id is not None:
         metadata["job_id"] = job_id
+    return metadata
 
-    path = Path(path)
+
+def _write_mcap(
+    path: Path, timed: list[tuple[int, str, dict[str, Any]]], metadata: dict[str, str]
+) -> Path:
+    """Write the (log time, topic, message) triples and the metadata as one MCAP at ``path``,
+    beside it first and then moved into place, so a failed write leaves no file."""
+    from mcap.writer import CompressionType, Writer
+
+    from common.version import __version__
+
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
     try:

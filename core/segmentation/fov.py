@@ -16,8 +16,8 @@ import numpy as np
 
 from common.camera import CameraModel
 from common.clustering import kmeans_labels, scaled_features
+from common.placement import segment_fit
 from common.seeding import derive_seed
-from common.segments import segment_fit
 from common.types import Labels, Points, Vectors
 from core.segmentation.search import bayesian_search, exponential_search
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from common.camera import CameraModel
 from common.coverage import footprint_radius_m
+from common.placement import up_vectors
 from common.raycast import HIT_TOLERANCE_M
 from common.types import Footprint, Points, Vectors
 
@@ -253,8 +254,6 @@ def refocus(
 
 def roll_ups(directions: Vectors, rolls: int) -> tuple[Vectors, np.ndarray]:
     """``rolls`` image-up vectors per direction, spread over 0–90°; with the pose of each."""
-    from core.viewpoints.placement import up_vectors
-
     base = up_vectors(directions)
     right = np.cross(directions, base)
     ups = [
@@ -269,8 +268,6 @@ def roll_ups(directions: Vectors, rolls: int) -> tuple[Vectors, np.ndarray]:
 def candidate_views(poses: Poses, footprint: Footprint, rolls: int) -> Candidates:
     """The candidates of ``poses``: one per pose for the circle, ``rolls`` per pose for the
     square."""
-    from core.viewpoints.placement import up_vectors
-
     if footprint == "circle":
         return Candidates(poses, up_vectors(poses.directions), np.arange(len(poses)))
     ups, pose = roll_ups(poses.directions, rolls)
@@ -392,7 +389,7 @@ def coverage_matrix(
     near : Neighbourhoods, optional
         Of ``points`` around the anchors, at least `pair_reach` wide: saves the radius search.
     """
-    from core.viewpoints.view_pairs import imaged_pairs, rectangle_columns, sight_rays
+    from core.viewpoints.view_pairs import circle_pairs
 
     poses = candidates.poses
     half_dof = camera.dof_m / 2
@@ -404,7 +401,7 @@ def coverage_matrix(
     near = _wide_enough(near, points, sites, poses.anchors, reach)
     # depth, DOF, incidence and the circumscribed circle of the footprint (which bounds every
     # roll's): independent of the roll, so once per pose
-    pose_ids, point_ids = imaged_pairs(
+    pose_ids, point_ids = circle_pairs(
         near.indptr,
         near.points,
         near.rows(poses.anchors),
@@ -417,20 +414,50 @@ def coverage_matrix(
         max_incidence_rad=max_incidence_rad,
         radius_m=radius - fov_margin_m,
     )
-    # line of sight, one batch: from the point back toward the camera, blocked by any hit
-    # nearer than the camera
-    rays = sight_rays(
-        pose_ids,
-        point_ids,
-        poses.positions,
+    seen = _in_sight(pose_ids, point_ids, poses.positions, points, caster)
+    return _columns_of(
+        candidates,
+        pose_ids[seen],
+        point_ids[seen],
         points,
-        _RAY_START_M,
-        HIT_TOLERANCE_M,
-        caster.centre_m,
+        camera,
+        footprint=footprint,
+        fov_margin_m=fov_margin_m,
     )
-    seen = ~caster.blocked_rays(rays)
-    pose_ids, point_ids = pose_ids[seen], point_ids[seen]
 
+
+def _in_sight(
+    pose_ids: np.ndarray,
+    point_ids: np.ndarray,
+    positions: Points,
+    points: Points,
+    caster: RayCaster,
+) -> np.ndarray:
+    """(m,) True where the pair's point sees its pose's camera; the rays cast in one batch."""
+    from core.viewpoints.view_pairs import sight_rays
+
+    # from the point back toward the camera, blocked by any hit nearer than the camera
+    rays = sight_rays(
+        pose_ids, point_ids, positions, points, _RAY_START_M, HIT_TOLERANCE_M, caster.centre_m
+    )
+    return ~caster.blocked_rays(rays)
+
+
+def _columns_of(
+    candidates: Candidates,
+    pose_ids: np.ndarray,
+    point_ids: np.ndarray,
+    points: Points,
+    camera: CameraModel,
+    *,
+    footprint: Footprint,
+    fov_margin_m: float,
+) -> csc_matrix:
+    """The coverage matrix of the (pose, point) pairs that pass every test but the footprint's
+    shape: each candidate's column keeps the pairs inside its footprint."""
+    from core.viewpoints.view_pairs import rectangle_columns
+
+    poses = candidates.poses
     n, c = len(points), len(candidates)
     if footprint == "circle":  # one candidate per pose, the same index; pairs grouped by pose
         indptr = np.zeros(c + 1, np.int64)

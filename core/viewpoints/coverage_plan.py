@@ -194,12 +194,8 @@ def plan_region(
     """
     from scipy.spatial import cKDTree
 
-    from core.viewpoints.cover_kernels import weighted_search  # numba: loaded when used
-
-    planning, nominal = _limits(settings)
     reach = footprint_radius_m(camera, settings.footprint)
     own = np.flatnonzero(labels == region)
-    target = (points[own], normals[own])
     near = np.isfinite(cKDTree(points[own]).query(points, distance_upper_bound=reach)[0])
     anchors = anchor_points(points, settings.candidates.anchor_spacing_m, seed=seed)
     anchors = anchors[near[anchors]]
@@ -219,11 +215,65 @@ def plan_region(
         seed=search_seed,
         ilp_seconds=settings.ilp_seconds,
     )
-    selected = result.selected
-    counts = dict(result.counts)
 
-    # 4. repair: check points the selection misses at the nominal limits join the rows, and
-    # the cover is repaired and improved over them all (over-targeting the planning sample)
+    # 4. repair against the check sample
+    cand, selected, repaired = _repair(
+        cand,
+        tilt,
+        matrix,
+        result.selected,
+        points,
+        normals,
+        own,
+        check_points,
+        check_normals,
+        camera,
+        caster,
+        settings,
+        seed=search_seed,
+    )
+    counts = {**result.counts, **repaired, "final": len(selected)}
+    views = _subset(cand, selected)
+    return RegionCover(
+        positions=views.positions,
+        directions=views.directions,
+        ups=views.ups,
+        tilt_rad=views.poses.tilt_rad,
+        anchors=views.poses.anchors,
+        shift_m=views.poses.shift_m,
+        uncoverable=own[result.uncoverable],
+        candidates=len(cand),
+        counts=counts,
+    )
+
+
+def _repair(
+    cand: Candidates,
+    tilt: np.ndarray,
+    matrix: csc_matrix,
+    selected: np.ndarray,
+    points: Points,
+    normals: Vectors,
+    own: np.ndarray,
+    check_points: Points,
+    check_normals: Vectors,
+    camera: CameraModel,
+    caster: RayCaster,
+    settings: CoverSettings,
+    *,
+    seed: int,
+) -> tuple[Candidates, np.ndarray, dict[str, int]]:
+    """Repair a region's cover ``selected`` of ``matrix`` (its planning points ``own``) against
+    the check points: those it misses at the nominal limits join the rows, and the cover is
+    repaired and improved over them all (over-targeting the planning sample).
+
+    Returns the candidates (with any aimed ones), the selection and the counts of each round.
+    """
+    from core.viewpoints.cover_kernels import weighted_search  # numba: loaded when used
+
+    planning, nominal = _limits(settings)
+    target = (points[own], normals[own])
+    counts: dict[str, int] = {}
     rows = matrix
     for round_ in range(settings.repair_rounds + 1):  # the last round adds, never removes
         seen = coverage_matrix(
@@ -266,23 +316,11 @@ def plan_region(
                 selected,
                 steps=settings.repair_search_steps,
                 work=settings.repair_search_work,
-                seed=search_seed,
+                seed=seed,
                 chains=settings.search_chains,
             )
         counts[f"improved{round_}"] = len(selected)
-    counts["final"] = len(selected)
-    views = _subset(cand, selected)
-    return RegionCover(
-        positions=views.positions,
-        directions=views.directions,
-        ups=views.ups,
-        tilt_rad=views.poses.tilt_rad,
-        anchors=views.poses.anchors,
-        shift_m=views.poses.shift_m,
-        uncoverable=own[result.uncoverable],
-        candidates=len(cand),
-        counts=counts,
-    )
+    return cand, selected, counts
 
 
 def merge_regions(
@@ -439,10 +477,12 @@ def _join(a: Candidates, b: Candidates) -> Candidates:
     )
 
 
-def _responsible(matrix: object, selected: np.ndarray, points: Points, focal: Points) -> np.ndarray:
+def _responsible(
+    matrix: csc_matrix, selected: np.ndarray, points: Points, focal: Points
+) -> np.ndarray:
     """For each point, the selected view (index into ``selected``) covering it whose focal
     point is nearest; a point none covers goes to the nearest focal point."""
-    sub = matrix[:, selected].tocoo()  # type: ignore[index]
+    sub = matrix[:, selected].tocoo()
     dist = np.linalg.norm(points[sub.row] - focal[selected][sub.col], axis=1)
     best = np.full(len(points), np.inf)
     owner = np.full(len(points), -1, np.int64)
@@ -523,5 +563,5 @@ def clear_directions(
         mean = np.einsum("md,mdk->mk", clear, rays)
         closeness = np.where(clear, np.einsum("mdk,mk->md", rays, mean), -np.inf)
         pick = rays[np.arange(len(rays)), np.argmax(closeness, axis=1)]
-        found[sl] = np.where(clear.any(axis=1)[:, None], pick, np.nan)
+        found[sl] = np.where(np.any(clear, axis=1)[:, None], pick, np.nan)
     return found

@@ -19,11 +19,12 @@ from numba import njit, prange
 
 # GNU OpenMP first where it is installed: numba would try TBB first and warn about the older
 # TBB that open3d ships; workqueue is the fallback every machine has
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+# (numba.config sets its attributes from the environment at run time, so mypy cannot see them)
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]  # type: ignore[attr-defined]
 
 __all__ = [
     "best_focus",
-    "imaged_pairs",
+    "circle_pairs",
     "neighbour_normals",
     "radius_pairs",
     "rectangle_columns",
@@ -183,7 +184,7 @@ def _normals(
     return mean, least
 
 
-def imaged_pairs(
+def circle_pairs(
     indptr: np.ndarray,
     near: np.ndarray,
     site_of_pose: np.ndarray,
@@ -210,7 +211,7 @@ def imaged_pairs(
     max_incidence_rad : float
     radius_m : float, footprint circle radius at the focal plane (m).
     """
-    return _imaged(
+    return _circle(
         indptr.astype(np.int64, copy=False),
         near.astype(np.int64, copy=False),
         site_of_pose.astype(np.int64, copy=False),
@@ -324,7 +325,7 @@ def _in_band(
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _imaged(
+def _circle(
     indptr: np.ndarray,
     near: np.ndarray,
     site_of_pose: np.ndarray,
@@ -337,7 +338,7 @@ def _imaged(
     cos_inc: float,
     radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`imaged_pairs`, compiled: one pass, each pose keeping its passing points in its own
+    """`circle_pairs`, compiled: one pass, each pose keeping its passing points in its own
     slot of a buffer as long as its neighbourhood; then the runs are packed."""
     poses = len(site_of_pose)
     bound = np.zeros(poses + 1, np.int64)
@@ -347,8 +348,19 @@ def _imaged(
     kept = np.empty(bound[-1], np.int32)
     counts = np.zeros(poses, np.int64)
     no_depths = np.empty(0)
-    args = (indptr, near, site_of_pose, positions, directions, points, normals)
-    args = (*args, standoff, half_band, cos_inc, radius)
+    args = (
+        indptr,
+        near,
+        site_of_pose,
+        positions,
+        directions,
+        points,
+        normals,
+        standoff,
+        half_band,
+        cos_inc,
+        radius,
+    )
     for i in prange(poses):
         counts[i] = _in_band(i, *args, kept[bound[i] : bound[i + 1]], no_depths)
     starts = np.zeros(poses + 1, np.int64)
@@ -378,8 +390,19 @@ def _focus(
 ) -> np.ndarray:
     """`best_focus`, compiled."""
     shifts = np.zeros(len(site_of_pose))
-    args = (indptr, near, site_of_pose, positions, directions, points, normals)
-    args = (*args, standoff, half_band + max_shift, cos_inc, radius)
+    args = (
+        indptr,
+        near,
+        site_of_pose,
+        positions,
+        directions,
+        points,
+        normals,
+        standoff,
+        half_band + max_shift,
+        cos_inc,
+        radius,
+    )
     for i in prange(len(site_of_pose)):
         a = site_of_pose[i]
         depths = np.empty(indptr[a + 1] - indptr[a])
@@ -449,7 +472,7 @@ def rectangle_columns(
     """Which points of its pose's pairs fall inside each candidate's rectangular footprint:
     CSC columns (indptr, point indices) over the candidates.
 
-    The pairs must be grouped by pose in increasing order (as `imaged_pairs` gives them);
+    The pairs must be grouped by pose in increasing order (as `circle_pairs` gives them);
     candidate ``j`` is pose ``candidate_pose[j]`` with image-up ``ups[j]``. The rectangle, of
     the given half sides at the focal plane, scales along the perspective cone.
     """

@@ -1,16 +1,13 @@
-"""Tests of common.segments: per-segment frames, enclosing-circle centres and the fit test."""
+"""Tests of common.segments: per-segment frames and enclosing-circle centres."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import pytest
 
-from common.camera import CameraModel
-from common.segments import group_sum, segment_fit, segment_frames
+from common.segments import group_sum, segment_frames
 
-CAM = CameraModel.preset("paper")
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -42,10 +39,6 @@ def test_frames_of_two_segments():
     np.testing.assert_allclose(frames.axes, [[0, 0, 1], [1, 0, 0]], atol=1e-15)
     np.testing.assert_allclose(frames.depth_extent, [0.0, 3e-3], atol=1e-15)
     np.testing.assert_allclose(frames.depth_min, [0.0, (50 - 51 - 1 / 3) * 1e-3], atol=1e-15)
-    # the camera stands a stand-off above the middle of the depth range, over the centre
-    positions = frames.positions(CAM)
-    np.testing.assert_allclose(positions[0], [1e-3, 1e-3, CAM.standoff_m], atol=1e-12)
-    assert positions[1, 0] == pytest.approx(51.5e-3 + CAM.standoff_m, abs=1e-12)
 
 
 def test_normals_that_cancel_give_the_first_points_normal():
@@ -82,21 +75,3 @@ def test_right_triangle_enclosing_circle():
     frames = segment_frames(points, normals, np.zeros(len(points), np.int64), 1)
     radius = np.linalg.norm(points - frames.centres[0], axis=1).max()
     assert 2.5e-3 - 1e-12 <= radius <= 1.03 * 2.5e-3
-
-
-def test_segment_fit_on_a_plate():
-    # one segment 10 mm across (fits the 11.54 mm circle), one 14 mm across (does not)
-    small = [[0, 0], [10, 0], [5, 1], [5, -1]]
-    large = [[100, 0], [114, 0], [107, 1], [107, -1]]
-    points, normals = _flat(small + large)
-    labels = np.array([0, 0, 0, 0, 1, 1, 1, 1])
-    imaged, frames = segment_fit(
-        points, normals, labels, 2, CAM, max_incidence_rad=math.radians(60)
-    )
-    np.testing.assert_array_equal(imaged, [True] * 4 + [False, False, True, True])
-    np.testing.assert_array_equal(frames.counts, [4, 4])
-    # a 0.5 mm FOV margin does not reject the 10 mm segment (5 mm < 5.27 mm)
-    imaged, _ = segment_fit(
-        points, normals, labels, 2, CAM, max_incidence_rad=math.radians(60), fov_margin_m=5e-4
-    )
-    assert imaged[:4].all()

@@ -11,8 +11,9 @@ import trimesh
 
 from common.camera import CameraModel
 from common.mesh import mesh_from_arrays
+from common.placement import segment_fit, view_positions
 from common.sampling import planning_density, poisson_disk_sample, sample_spacing
-from common.segments import segment_fit, segment_frames
+from common.segments import segment_frames
 from core.segmentation.fov import FovSettings, k_bounds, score, segment_patch
 from core.segmentation.planar import segment_planar
 
@@ -70,7 +71,7 @@ def sphere_patches():
 def _independent_cv(points, normals, labels, k, fov_margin_m=MARGIN) -> float:
     """Eq. 4 recomputed here from the segment frames, without common.imaging."""
     frames = segment_frames(points, normals, labels, k)
-    positions = frames.positions(CAM)[labels]
+    positions = view_positions(frames, CAM)[labels]
     axis = -frames.axes[labels]
     rel = points - positions
     depth = np.sum(rel * axis, axis=1)
@@ -134,7 +135,7 @@ def test_plate_segments_fit_their_enclosing_circle(plates, seed):
     result = segment_patch(sample.points, sample.normals, CAM, _settings("exp"), seed=seed)
     frames = segment_frames(sample.points, sample.normals, result.labels, result.k)
     np.testing.assert_allclose(frames.axes, np.tile([0.0, 0.0, 1.0], (result.k, 1)), atol=1e-12)
-    positions = frames.positions(CAM)
+    positions = view_positions(frames, CAM)
     np.testing.assert_allclose(positions[:, 2], CAM.standoff_m, atol=1e-12)
     offset = sample.points[:, :2] - positions[result.labels, :2]
     assert np.linalg.norm(offset, axis=1).max() <= CAM.fov_radius_m - MARGIN

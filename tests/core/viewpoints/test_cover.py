@@ -61,6 +61,7 @@ def test_greedy_and_prune_on_a_hand_made_cover():
     assert sorted(prune_redundant(m, np.array([0, 1, 2, 3])).tolist()) in ([1, 2], [0, 1])
 
 
+@pytest.mark.slow
 def test_weighted_search_finds_the_cover_greedy_misses():
     # points 0-5; A = {0,1,2,3} is largest, so greedy takes A, B and C; B ∪ C covers all
     m = sp.csc_matrix(
@@ -210,6 +211,7 @@ def test_side_by_side_chains_keep_the_smallest_of_their_single_runs():
     assert chained.tolist() == weighted_search(m, start, steps=200, seed=7, chains=3).tolist()
 
 
+@pytest.mark.slow
 def test_regions_shard_the_cover_and_the_merge_keeps_it_complete():
     mesh = bundled_parts()["cylinder"].load()
     whole = _cover(mesh)
@@ -221,6 +223,7 @@ def test_regions_shard_the_cover_and_the_merge_keeps_it_complete():
     assert whole.plan.metrics.viewpoints <= counts.viewpoints <= 1.2 * whole.plan.metrics.viewpoints
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "footprint"), [("sphere", "circle"), ("bulkhead", "square")])
 def test_real_parts_are_covered_with_fewer_views_than_the_paper(name, footprint):
     mesh = bundled_parts()[name].load()
@@ -239,6 +242,7 @@ def test_real_parts_are_covered_with_fewer_views_than_the_paper(name, footprint)
     np.testing.assert_allclose(np.sum(d * up, axis=1), 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_blind_hole_bottom_walls_are_reported_blind_and_plans_repeat_byte_for_byte():
     mesh = GENERATED["blind_hole_block"]()
     run = _cover(mesh)
@@ -275,6 +279,7 @@ def test_clear_directions_look_up_the_hole_where_a_cone_is_clear_and_nowhere_els
     assert blind.tolist() == [False, False, True]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["twisted_blade", "bracket", "channel", "torus"])
 def test_generated_parts_are_covered_or_their_blind_area_reported(name):
     mesh = GENERATED[name]()

@@ -11,6 +11,7 @@ import trimesh
 from common.camera import CameraModel
 from common.imaging import view_masks
 from common.mesh import mesh_from_arrays
+from common.placement import view_positions
 from common.raycast import RayCaster
 from common.sampling import planning_density, poisson_disk_sample
 from common.segments import segment_frames
@@ -70,7 +71,7 @@ def cavity():
 
 def _nominal(points, normals):
     frames = segment_frames(points, normals, np.zeros(len(points), np.int64), 1)
-    return frames.positions(CAM)[0], -frames.axes[0], frames.axes[0]
+    return view_positions(frames, CAM)[0], -frames.axes[0], frames.axes[0]
 
 
 def _sees_all(caster, position, direction, points, normals) -> bool:

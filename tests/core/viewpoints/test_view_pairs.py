@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from common.camera import CameraModel
-from common.coverage import imaged_pairs as checked_pairs
+from common.coverage import imaged_pairs
 from common.imaging import view_masks
 from common.raycast import RayCaster
 from common.sampling import poisson_disk_sample
@@ -26,12 +26,13 @@ from core.viewpoints.candidates import (
     poses_at,
     refocus,
 )
-from core.viewpoints.view_pairs import imaged_pairs, radius_pairs
+from core.viewpoints.view_pairs import circle_pairs, radius_pairs
 
 CAM = CameraModel.preset("paper")
 MAX_INC = math.radians(60.0)
 
 
+@pytest.mark.slow
 def test_radius_pairs_match_a_kd_tree_on_a_real_sample():
     sample = poisson_disk_sample(bundled_parts()["t_stiffener"].load(), 2e6, seed=0)
     centres = sample.points[::7]
@@ -71,7 +72,7 @@ def test_neighbourhood_normals_match_a_brute_force_over_a_kd_tree():
         near.rows(np.array([anchors[0] + 1 if anchors[1] != anchors[0] + 1 else anchors[0] - 1]))
 
 
-def test_imaged_pairs_agree_with_view_masks_on_a_real_part():
+def test_circle_pairs_agree_with_view_masks_on_a_real_part():
     sample = poisson_disk_sample(bundled_parts()["ring"].load(), 2e6, seed=1)
     points, normals = sample.points, sample.normals
     anchors = anchor_points(points, 3e-3, seed=0)
@@ -79,7 +80,7 @@ def test_imaged_pairs_agree_with_view_masks_on_a_real_part():
     reach = math.hypot(CAM.fov_radius_m * 1.02, CAM.dof_m / 2)
     sites = np.unique(poses.anchors)
     indptr, near = radius_pairs(points, points[sites], reach)
-    pose_ids, point_ids = imaged_pairs(
+    pose_ids, point_ids = circle_pairs(
         indptr,
         near,
         np.searchsorted(sites, poses.anchors),
@@ -116,7 +117,7 @@ def test_coverage_matrix_equals_the_independent_check_on_an_occluding_part(footp
         cand, points, points, normals, CAM, caster, max_incidence_rad=MAX_INC, footprint=footprint
     ).tocoo()
     found = set(zip(matrix.col.tolist(), matrix.row.tolist(), strict=True))
-    views, near = checked_pairs(
+    views, near = imaged_pairs(
         cand.positions,
         cand.directions,
         points,
