@@ -1,12 +1,9 @@
 """One job task, computed from bytes to bytes: what a cluster worker runs for a leased task.
 
-The job is the pipeline of `core.pipeline` cut at its stage boundaries: ``sample`` →
-``planar`` → one ``fov`` shard per planar patch (its FOV segments and their clear viewpoints) →
-``finish`` (regions, order, verified coverage). The cover method runs ``sample`` → one
-``cover`` shard per region (its views) → ``finish`` (the regions joined, then the same).
-Inputs and outputs are content-addressed blobs; this module turns them into the stage
-functions' arguments and back, so worker and in-process planner run the same code on the same
-values.
+The job is the pipeline of `core.pipeline` cut at the stage boundaries `core.stages` defines
+per method. Inputs and outputs are content-addressed blobs (`core.codec`); this module turns
+them into the stage functions' arguments and back, so worker and in-process planner run the
+same code on the same values.
 """
 
 from __future__ import annotations
@@ -14,16 +11,15 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from common.arrays import pack_arrays, unpack_arrays
 from common.jobs import JobRequest
 from common.mesh import InspectionMesh
 from common.raycast import RayCaster
 from common.sampling import SurfaceSample
 from common.version import __version__
+from core.codec import Stacked, decode, decode_list, encode, encode_list
 from core.parts import PartSource, load_source
 from core.pipeline import (
     Finished,
@@ -40,21 +36,45 @@ from core.pipeline import (
 )
 from core.segmentation.fov import PatchSegmentation
 from core.segmentation.planar import PlanarSegmentation
+from core.stages import Blob, Fact, shard_blob
+from core.task_output import TaskOutput
 from core.viewpoints.coverage_plan import RegionCover
 from core.viewpoints.occlusion import PlacedView
 
-__all__ = ["TaskOutput", "run_task"]
+__all__ = ["run_task"]
+
+#: A fov shard's viewpoints, under the array names its blobs have always had, so recorded
+#: blobs keep their hashes.
+_VIEWS = Stacked(
+    PlacedView,
+    ragged="members",
+    names={"position": "positions", "direction": "directions", "theta_rad": "theta"},
+)
 
 
 @dataclass(frozen=True)
-class TaskOutput:
-    """Output blobs by name, and small facts the dispatcher needs (e.g. the patch count)."""
+class _Job:
+    """What a task reads of its job: the request, the part's mesh file and the input blobs."""
 
-    blobs: dict[str, bytes]
-    facts: dict[str, Any]
-    #: In-process results a worker adapter may use beyond the blobs (the finish task gives
-    #: the `Finished` plan with its arrays, and the mesh, for the job's Foxglove scene).
-    detail: Any = None
+    request: JobRequest
+    source: PartSource
+    blobs: dict[str, str]
+    fetch: Callable[[str], bytes]
+
+    def blob(self, name: str) -> bytes:
+        """The bytes of input blob ``name``."""
+        return self.fetch(self.blobs[name])
+
+    def sample(self) -> SurfaceSample:
+        """The job's planning sample, from the sample task."""
+        return decode(self.blob(Blob.SAMPLE), SurfaceSample)
+
+    def mesh_and_caster(self) -> tuple[InspectionMesh, RayCaster]:
+        """The job's mesh and its ray-casting scene, built once per worker process and job."""
+        source = self.source
+        return _cached_mesh(
+            source.name, source.file_name, source.data, source.units, self.request.repair
+        )
 
 
 def run_task(
@@ -66,70 +86,109 @@ def run_task(
     """
     request = JobRequest.from_bytes(fetch(blobs["request"]))
     source = PartSource(request.part_name, request.file_name, fetch(blobs["mesh"]), request.units)
-    cam, settings = request.camera, request.settings
-    if stage == "sample":
-        mesh = load_source(source, repair=request.repair)
-        if settings.method == "cover":
-            sample = cover_sample_stage(mesh, cam, settings)
-            facts = {"points": len(sample), "regions": cover_region_count(mesh, settings)}
-            return TaskOutput({"sample": _pack_sample(sample)}, facts)
-        sample = sample_stage(mesh, cam, settings)
-        return TaskOutput({"sample": _pack_sample(sample)}, {"points": len(sample)})
-    sample = _unpack_sample(fetch(blobs["sample"]))
-    if stage == "cover":
-        mesh, caster = _mesh_and_caster(source, request.repair)
-        region = cover_shard_stage(mesh, caster, sample, shard, cam, settings)
-        return TaskOutput({"region": _pack_region(region)}, {"viewpoints": len(region.anchors)})
-    if stage == "finish" and settings.method == "cover":
-        return _finish_cover(request, source, sample, blobs, fetch)
-    if stage == "planar":
-        planar = planar_stage(sample, cam, settings)
-        return TaskOutput({"planar": _pack_planar(planar)}, {"patches": planar.k})
-    planar = _unpack_planar(fetch(blobs["planar"]))
-    if stage == "fov":
-        patch = fov_stage(sample, planar, shard, cam, settings)
-        _, caster = _mesh_and_caster(source, request.repair)
-        views = views_stage(caster, sample, planar, shard, patch, cam, settings)
-        return TaskOutput(
-            {"patch": _pack_patch(patch), "views": _pack_views(views)},
-            {"segments": patch.k, "viewpoints": len(views)},
-        )
-    if stage == "finish":
-        patches = [_unpack_patch(fetch(blobs[f"patch-{i}"])) for i in range(planar.k)]
-        views = [_unpack_views(fetch(blobs[f"views-{i}"])) for i in range(planar.k)]
-        mesh, caster = _mesh_and_caster(source, request.repair)
-        finished = finish_stage(
-            mesh,
-            caster,
-            sample,
-            planar,
-            patches,
-            views,
-            cam,
-            settings,
-            software=f"vantage {__version__}",
-        )
-        return _finished(request, finished, sample, planar.labels, mesh)
-    raise ValueError(f"unknown stage {stage!r}")
+    method = request.settings.method
+    task = _TASKS.get((method, stage))
+    if task is None:
+        names = [name for m, name in _TASKS if m == method]
+        raise ValueError(f"unknown stage {stage!r} of method {method!r}: expected one of {names}")
+    return task(_Job(request, source, blobs, fetch), shard)
 
 
-def _finish_cover(
-    request: JobRequest,
-    source: PartSource,
-    sample: SurfaceSample,
-    blobs: dict[str, str],
-    fetch: Callable[[str], bytes],
-) -> TaskOutput:
-    """The cover method's finish: the regions' views joined, then regions, order, coverage."""
-    regions = sum(1 for name in blobs if name.startswith("region-"))
-    covers = [_unpack_region(fetch(blobs[f"region-{i}"])) for i in range(regions)]
-    mesh, caster = _mesh_and_caster(source, request.repair)
-    cam, settings = request.camera, request.settings
-    cover = cover_merge_stage(mesh, caster, sample, covers, cam, settings)
-    finished = finish_cover(
-        mesh, caster, sample, cover, cam, settings, software=f"vantage {__version__}"
+def _sample(job: _Job, shard: int) -> TaskOutput:
+    """The paper method's planning sample."""
+    mesh = load_source(job.source, repair=job.request.repair)
+    sample = sample_stage(mesh, job.request.camera, job.request.settings)
+    facts = {"points": len(sample), Fact.METHOD: job.request.settings.method}
+    return TaskOutput({Blob.SAMPLE: encode(sample)}, facts)
+
+
+def _planar(job: _Job, shard: int) -> TaskOutput:
+    """The planar patches; their count is the fov shards'."""
+    planar = planar_stage(job.sample(), job.request.camera, job.request.settings)
+    return TaskOutput({Blob.PLANAR: encode(planar)}, {Fact.PATCHES: planar.k})
+
+
+def _fov(job: _Job, shard: int) -> TaskOutput:
+    """Planar patch ``shard``: its FOV segments and their clear viewpoints."""
+    camera, settings = job.request.camera, job.request.settings
+    sample = job.sample()
+    planar = decode(job.blob(Blob.PLANAR), PlanarSegmentation)
+    patch = fov_stage(sample, planar, shard, camera, settings)
+    _, caster = job.mesh_and_caster()
+    views = views_stage(caster, sample, planar, shard, patch, camera, settings)
+    return TaskOutput(
+        {Blob.PATCH: encode(patch), Blob.VIEWS: encode_list(views, _VIEWS)},
+        {"segments": patch.k, "viewpoints": len(views)},
     )
-    return _finished(request, finished, sample, np.zeros(len(sample), np.int64), mesh)
+
+
+def _finish(job: _Job, shard: int) -> TaskOutput:
+    """The paper method's finish, joined over every patch's segments and viewpoints."""
+    sample = job.sample()
+    planar = decode(job.blob(Blob.PLANAR), PlanarSegmentation)
+    patches = [
+        decode(job.blob(shard_blob(Blob.PATCH, i)), PatchSegmentation) for i in range(planar.k)
+    ]
+    views = [decode_list(job.blob(shard_blob(Blob.VIEWS, i)), _VIEWS) for i in range(planar.k)]
+    mesh, caster = job.mesh_and_caster()
+    camera, settings = job.request.camera, job.request.settings
+    finished = finish_stage(
+        mesh, caster, sample, planar, patches, views, camera, settings, software=_software()
+    )
+    return _finished(job.request, finished, sample, planar.labels, mesh)
+
+
+def _cover_sample(job: _Job, shard: int) -> TaskOutput:
+    """The cover method's planning sample, and its region count: the cover shards'."""
+    mesh = load_source(job.source, repair=job.request.repair)
+    settings = job.request.settings
+    sample = cover_sample_stage(mesh, job.request.camera, settings)
+    facts = {
+        "points": len(sample),
+        Fact.REGIONS: cover_region_count(mesh, settings),
+        Fact.METHOD: settings.method,
+    }
+    return TaskOutput({Blob.SAMPLE: encode(sample)}, facts)
+
+
+def _cover(job: _Job, shard: int) -> TaskOutput:
+    """Region ``shard``'s views."""
+    mesh, caster = job.mesh_and_caster()
+    camera, settings = job.request.camera, job.request.settings
+    region = cover_shard_stage(mesh, caster, job.sample(), shard, camera, settings)
+    return TaskOutput({Blob.REGION: encode(region)}, {"viewpoints": len(region.anchors)})
+
+
+def _cover_finish(job: _Job, shard: int) -> TaskOutput:
+    """The cover method's finish: the regions' views joined, then regions, order, coverage."""
+    sample = job.sample()
+    mesh, caster = job.mesh_and_caster()
+    camera, settings = job.request.camera, job.request.settings
+    covers = [
+        decode(job.blob(shard_blob(Blob.REGION, i)), RegionCover)
+        for i in range(cover_region_count(mesh, settings))
+    ]
+    cover = cover_merge_stage(mesh, caster, sample, covers, camera, settings)
+    finished = finish_cover(mesh, caster, sample, cover, camera, settings, software=_software())
+    return _finished(job.request, finished, sample, np.zeros(len(sample), np.int64), mesh)
+
+
+#: The task of each (planning method, stage) of `core.stages.PIPELINES` that a worker computes
+#: here (the robot bridge drives the execute stage itself).
+_TASKS: dict[tuple[str, str], Callable[[_Job, int], TaskOutput]] = {
+    ("paper", "sample"): _sample,
+    ("paper", "planar"): _planar,
+    ("paper", "fov"): _fov,
+    ("paper", "finish"): _finish,
+    ("cover", "sample"): _cover_sample,
+    ("cover", "cover"): _cover,
+    ("cover", "finish"): _cover_finish,
+}
+
+
+def _software() -> str:
+    """The software that made a cluster plan, for its plan file."""
+    return f"vantage {__version__}"
 
 
 def _finished(
@@ -142,98 +201,13 @@ def _finished(
     """The finish task's output: the plan, the facts the dispatcher needs, the scene's arrays."""
     plan = finished.plan
     return TaskOutput(
-        {"plan": plan.to_json().encode()},
+        {Blob.PLAN: plan.to_json().encode()},
         {
             "viewpoints": plan.metrics.viewpoints,
             "coverage": plan.metrics.coverage,
-            **({"execute": True} if request.execute is not None else {}),
+            **({Fact.EXECUTE: True} if request.execute is not None else {}),
         },
         detail=(finished, sample, patch_labels, mesh),
-    )
-
-
-def _pack_region(region: RegionCover) -> bytes:
-    return pack_arrays(
-        {
-            "positions": region.positions,
-            "directions": region.directions,
-            "ups": region.ups,
-            "tilt_rad": region.tilt_rad,
-            "anchors": region.anchors,
-            "shift_m": region.shift_m,
-            "uncoverable": region.uncoverable,
-        },
-        {"candidates": region.candidates, "counts": region.counts},
-    )
-
-
-def _unpack_region(data: bytes) -> RegionCover:
-    a, meta = unpack_arrays(data)
-    return RegionCover(
-        positions=a["positions"],
-        directions=a["directions"],
-        ups=a["ups"],
-        tilt_rad=a["tilt_rad"],
-        anchors=a["anchors"],
-        shift_m=a["shift_m"],
-        uncoverable=a["uncoverable"],
-        candidates=int(meta["candidates"]),  # type: ignore[call-overload]
-        counts=dict(meta["counts"]),  # type: ignore[call-overload]
-    )
-
-
-def _pack_sample(sample: SurfaceSample) -> bytes:
-    return pack_arrays(
-        {"points": sample.points, "normals": sample.normals, "face_ids": sample.face_ids}
-    )
-
-
-def _unpack_sample(data: bytes) -> SurfaceSample:
-    arrays, _ = unpack_arrays(data)
-    return SurfaceSample(arrays["points"], arrays["normals"], arrays["face_ids"])
-
-
-def _pack_planar(planar: PlanarSegmentation) -> bytes:
-    return pack_arrays(
-        {"labels": planar.labels},
-        {"k": planar.k, "tried": list(planar.tried), "searched_k": planar.searched_k},
-    )
-
-
-def _unpack_planar(data: bytes) -> PlanarSegmentation:
-    arrays, meta = unpack_arrays(data)
-    return PlanarSegmentation(
-        arrays["labels"],
-        int(meta["k"]),  # type: ignore[arg-type]
-        tuple(meta["tried"]),
-        int(meta["searched_k"]),
-    )  # type: ignore[arg-type]
-
-
-def _pack_patch(patch: PatchSegmentation) -> bytes:
-    return pack_arrays(
-        {"labels": patch.labels},
-        {
-            "k": patch.k,
-            "method": patch.method,
-            "tried": list(patch.tried),
-            "search_cv": patch.search_cv,
-            "splits": patch.splits,
-            "pe": patch.pe,
-        },
-    )
-
-
-def _unpack_patch(data: bytes) -> PatchSegmentation:
-    arrays, meta = unpack_arrays(data)
-    return PatchSegmentation(
-        labels=arrays["labels"],
-        k=int(meta["k"]),
-        method=meta["method"],  # type: ignore[arg-type]
-        tried=tuple(meta["tried"]),
-        search_cv=float(meta["search_cv"]),  # type: ignore[arg-type]
-        splits=int(meta["splits"]),
-        pe=float(meta["pe"]),  # type: ignore[arg-type]
     )
 
 
@@ -241,39 +215,6 @@ def _unpack_patch(data: bytes) -> PatchSegmentation:
 def _cached_mesh(
     name: str, file_name: str, data: bytes, units: str, repair: bool
 ) -> tuple[InspectionMesh, RayCaster]:
+    """The mesh and ray caster of one part source, cached by value."""
     mesh = load_source(PartSource(name, file_name, data, units), repair=repair)
     return mesh, RayCaster.for_mesh(mesh)
-
-
-def _mesh_and_caster(source: PartSource, repair: bool) -> tuple[InspectionMesh, RayCaster]:
-    """The job's mesh and its ray-casting scene, built once per worker process and job."""
-    return _cached_mesh(source.name, source.file_name, source.data, source.units, repair)
-
-
-def _pack_views(views: list[PlacedView]) -> bytes:
-    members = [v.members for v in views]
-    return pack_arrays(
-        {
-            "positions": np.array([v.position for v in views]).reshape(-1, 3),
-            "directions": np.array([v.direction for v in views]).reshape(-1, 3),
-            "theta": np.array([v.theta_rad for v in views], dtype=np.float64),
-            "hidden": np.array([v.hidden for v in views], dtype=np.int64),
-            "sizes": np.array([len(m) for m in members], dtype=np.int64),
-            "members": np.concatenate(members) if members else np.empty(0, np.int64),
-        }
-    )
-
-
-def _unpack_views(data: bytes) -> list[PlacedView]:
-    a, _ = unpack_arrays(data)
-    members = np.split(a["members"], np.cumsum(a["sizes"])[:-1]) if len(a["sizes"]) else []
-    return [
-        PlacedView(
-            a["positions"][i],
-            a["directions"][i],
-            members[i],
-            float(a["theta"][i]),
-            int(a["hidden"][i]),
-        )
-        for i in range(len(a["sizes"]))
-    ]

@@ -1,9 +1,9 @@
 """The job DAG: which tasks a job starts with and which tasks each finished one unlocks.
 
-sample → planar → fov × (one shard per planar patch: segments and viewpoints) → finish
-[→ execute, when the job asks for its plan to be driven on the cell]. With the cover method:
-sample → cover × (one shard per region) → finish [→ execute].
-It mirrors the stage order of `core.pipeline.plan_part`; the task inputs are blob hashes,
+It walks the stages of the job's planning method as `core.stages` defines them (the sample
+task reports the method): a stage with a fan-out runs one shard per unit of the count an
+earlier task reported, and the next stage joins them all. After the finish comes the execute
+stage when the job asks for its plan to be driven on the cell. The task inputs are blob hashes,
 under the names the stage functions of `core.tasks.run_task` read.
 """
 
@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
+
+from core.stages import EXECUTE, FIRST, Blob, Fact, StageSpec, following, shard_blob, stage_spec
 
 __all__ = ["Done", "Step", "after", "first_tasks"]
 
@@ -35,7 +37,7 @@ class Step:
 
 def first_tasks(base: dict[str, str]) -> list[NewTask]:
     """A new job starts by sampling the part."""
-    return [("sample", 0, dict(base))]
+    return [(FIRST.name, 0, dict(base))]
 
 
 def after(
@@ -51,42 +53,46 @@ def after(
     ``done`` maps every done task of the job (this one included) to its outputs and facts, so
     the joins after the fov and cover shards can tell when the last one is in.
     """
-    if stage == "sample":
-        base = {**inputs, "sample": outputs["sample"]}
-        if "regions" in facts:  # the cover method: one shard per region
-            return Step([("cover", r, dict(base)) for r in range(int(facts["regions"]))])
-        return Step([("planar", 0, base)])
-    if stage == "cover":
-        regions = int(done[("sample", 0)].facts["regions"])
-        return _join(inputs, done, "cover", regions, ("region",))
-    if stage == "planar":
-        base = {**inputs, "planar": outputs["planar"]}
-        return Step([("fov", p, dict(base)) for p in range(int(facts["patches"]))])
-    if stage == "fov":
-        patches = int(done[("planar", 0)].facts["patches"])
-        return _join(inputs, done, "fov", patches, ("patch", "views"))
-    if stage == "finish":
-        if facts.get("execute"):
-            return Step([("execute", 0, {**inputs, "plan": outputs["plan"]})])
-        return Step(result_sha=outputs["plan"])
-    if stage == "execute":
-        return Step(result_sha=inputs["plan"])
-    raise ValueError(f"unknown stage {stage!r}")
+    spec = stage_spec(stage)
+    if spec is EXECUTE:
+        return Step(result_sha=inputs[Blob.PLAN])
+    nxt = following(done[(FIRST.name, 0)].facts[Fact.METHOD], stage)
+    if nxt is None:  # the method's last stage: the plan is made
+        if facts.get(Fact.EXECUTE):
+            return Step([(EXECUTE.name, 0, {**inputs, Blob.PLAN: outputs[Blob.PLAN]})])
+        return Step(result_sha=outputs[Blob.PLAN])
+    if spec.fanout is not None:
+        return _join(spec, nxt, inputs, done)
+    base = {**inputs, **{name: outputs[name] for name in spec.outputs}}
+    return Step(_tasks(nxt, base, done))
+
+
+def _shards(spec: StageSpec, done: dict[tuple[str, int], Done]) -> int:
+    """How many tasks ``spec`` runs as: its fan-out count, or one."""
+    if spec.fanout is None:
+        return 1
+    return int(done[(spec.fanout.stage, 0)].facts[spec.fanout.fact])
+
+
+def _tasks(
+    spec: StageSpec, inputs: dict[str, str], done: dict[tuple[str, int], Done]
+) -> list[NewTask]:
+    """The tasks of stage ``spec``, one per shard, each with ``inputs``."""
+    return [(spec.name, s, dict(inputs)) for s in range(_shards(spec, done))]
 
 
 def _join(
+    spec: StageSpec,
+    nxt: StageSpec,
     inputs: dict[str, str],
     done: dict[tuple[str, int], Done],
-    stage: str,
-    shards: int,
-    names: tuple[str, ...],
 ) -> Step:
-    """The finish task once all ``shards`` of ``stage`` are done (none before): the inputs plus
-    each shard's outputs ``names``, output ``name`` of shard s as input ``f"{name}-{s}"``."""
-    finished = sorted(s for st, s in done if st == stage)
-    if len(finished) < shards:
+    """The stage after the shards of ``spec`` once all are done (none before): the inputs plus
+    each shard's outputs, output ``name`` of shard s as input `shard_blob` ``(name, s)``."""
+    finished = sorted(s for st, s in done if st == spec.name)
+    if len(finished) < _shards(spec, done):
         return Step()  # the join waits for the last shard
     joined = dict(inputs)
-    for name in names:
-        joined.update({f"{name}-{s}": done[(stage, s)].outputs[name] for s in finished})
-    return Step([("finish", 0, joined)])
+    for name in spec.outputs:
+        joined.update({shard_blob(name, s): done[(spec.name, s)].outputs[name] for s in finished})
+    return Step(_tasks(nxt, joined, done))

@@ -7,10 +7,11 @@ from collections.abc import Callable
 
 from common.wire import TaskLease
 from common.worker import TaskResult, WorkerConfig, run_worker
+from core.stages import served_by
 
 __all__ = ["STAGES", "main"]
 
-STAGES = ("sample", "planar", "fov", "cover")
+STAGES = served_by("segmenter")
 
 
 def main(config: WorkerConfig) -> int:

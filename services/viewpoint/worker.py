@@ -10,10 +10,11 @@ from collections.abc import Callable
 
 from common.wire import TaskLease
 from common.worker import TaskResult, WorkerConfig, run_worker
+from core.stages import served_by
 
 __all__ = ["STAGES", "main"]
 
-STAGES = ("finish",)
+STAGES = served_by("viewpoint")
 
 
 def main(config: WorkerConfig) -> int:

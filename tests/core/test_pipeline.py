@@ -14,7 +14,7 @@ from common.mesh import load_mesh
 from common.models import Plan, PlanSettings
 from common.raycast import RayCaster
 from core.parts import DATA_DIR
-from core.pipeline import STAGES, plan_part
+from core.pipeline import COVER_STAGES, STAGES, plan_part
 from core.viewpoints.regions import REGION_AXES
 
 PARTS_DIR = DATA_DIR
@@ -160,7 +160,7 @@ def test_plan_file_round_trips(part):
     assert json.loads(text)["schema"] == "vantage.plan"
     assert Plan.model_validate_json(text) == run.plan
     assert Plan.model_validate_json(text).to_json() == text
-    assert set(run.timings) == set(STAGES)
+    assert tuple(run.timings) == STAGES
 
 
 def test_same_settings_give_the_same_bytes_and_another_seed_another_plan(part):
@@ -178,3 +178,10 @@ def test_coverage_at_the_default_planning_density(name):
     run = plan_part(_mesh(name), CAM, PlanSettings(verify_points_per_mm2=4))
     assert run.plan.metrics.constraint_violation == 0.0
     assert run.plan.metrics.coverage >= 0.99
+
+
+def test_the_cover_method_times_its_own_steps():
+    settings = PlanSettings(method="cover", cover_region_mm2=700, verify_points_per_mm2=2)
+    run = plan_part(_mesh("cylinder"), CAM, settings)
+    assert tuple(run.timings) == COVER_STAGES
+    assert run.plan.metrics.candidates and run.plan.metrics.planar_patches == 0

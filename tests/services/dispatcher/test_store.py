@@ -14,7 +14,7 @@ def _to_fov(store: Store, patches: int) -> str:
     """A job advanced to its fov shards (sample and planar done with stand-in blobs)."""
     base = {"request": store.put_blob(b"request"), "mesh": store.put_blob(b"mesh")}
     job, _, _ = store.submit(None, "part", base, now_ns=0)
-    for stage, facts in (("sample", {}), ("planar", {"patches": patches})):
+    for stage, facts in (("sample", {"method": "paper"}), ("planar", {"patches": patches})):
         task = store.lease((stage,), "w", TTL, now_ns=1)
         assert task is not None and task.stage == stage
         sha = store.put_blob(stage.encode())
