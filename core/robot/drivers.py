@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from core.robot.render import Frame
 
-__all__ = ["Camera", "LightController", "PartFixture", "RobotDriver", "Shot", "Turntable"]
+__all__ = ["Camera", "LightController", "PartFixture", "RobotDriver", "Shot", "TurntableDriver"]
 
 
 class RobotDriver(Protocol):
@@ -41,7 +41,7 @@ class RobotDriver(Protocol):
         ...
 
 
-class Turntable(Protocol):
+class TurntableDriver(Protocol):
     """The rotary stage under the fixture: one extra joint."""
 
     def move_to(self, angle: float) -> bool:

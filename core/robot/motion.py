@@ -10,7 +10,7 @@ For one joint covering distance ``d``:
 * ``d ≥ v²/a`` (trapezoid): ``t = d/v + v/a``
 * ``d < v²/a`` (triangle): ``t = 2·√(d/a)``
 
-The turntable is one more joint (:class:`Turntable`): a move between viewpoints at different
+The turntable is one more joint (:class:`TurntableMotion`): a move between viewpoints at different
 turntable angles also turns it, the shorter way round (a continuous turntable, no cable limit),
 on its own trapezoid, and then waits ``settle_s`` for the part to stop rocking. By default it
 turns *serially* (arm, then turntable: the safe choice, the arm never moves near a turning
@@ -34,6 +34,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.types import FloatArray
+
 __all__ = [
     "A_MAX",
     "CAPTURE_S",
@@ -41,14 +43,12 @@ __all__ = [
     "SETUP_CHANGE_S",
     "V_MAX",
     "CycleTime",
-    "Turntable",
+    "TurntableMotion",
     "cycle_time",
     "joint_move_time",
     "leg_time",
     "move_time",
 ]
-
-FloatArray = NDArray[np.float64]
 
 #: Joint speed limit (rad/s): the UR5e datasheet gives ±180°/s for every joint.
 V_MAX: float = math.pi
@@ -117,7 +117,7 @@ def move_time(
 
 
 @dataclass(frozen=True)
-class Turntable:
+class TurntableMotion:
     """Motion limits of the turntable, and how its moves combine with the arm's.
 
     Attributes
@@ -139,9 +139,11 @@ class Turntable:
 
     def __post_init__(self) -> None:
         if not (self.v_max > 0 and self.a_max > 0 and self.settle_s >= 0):
-            raise ValueError("Turntable needs v_max > 0, a_max > 0 and settle_s >= 0")
+            raise ValueError("TurntableMotion needs v_max > 0, a_max > 0 and settle_s >= 0")
         if self.mode not in ("serial", "parallel"):
-            raise ValueError(f"Turntable.mode must be 'serial' or 'parallel', got {self.mode!r}")
+            raise ValueError(
+                f"TurntableMotion.mode must be 'serial' or 'parallel', got {self.mode!r}"
+            )
 
     def turn_time(self, angle_from: ArrayLike, angle_to: ArrayLike) -> FloatArray:
         """Time (s) to turn between angles (rad) the shorter way and settle; 0 if no turn."""
@@ -159,7 +161,7 @@ def leg_time(
     *,
     v_max: ArrayLike = V_MAX,
     a_max: ArrayLike = A_MAX,
-    turntable: Turntable | None = None,
+    turntable: TurntableMotion | None = None,
 ) -> FloatArray:
     """Time (s) of moves between stops: arm move and turntable turn, element-wise.
 
@@ -171,15 +173,15 @@ def leg_time(
         Turntable angles (rad) at the two stops.
     v_max, a_max : float or array_like, shape (6,)
         Arm joint limits.
-    turntable : Turntable, optional
-        Default :class:`Turntable` ().
+    turntable : TurntableMotion, optional
+        Default :class:`TurntableMotion` ().
 
     Returns
     -------
     ndarray, shape (...)
         Arm plus turn (serial) or the longer of the two (parallel).
     """
-    tt = Turntable() if turntable is None else turntable
+    tt = TurntableMotion() if turntable is None else turntable
     arm = np.asarray(move_time(q_from, q_to, v_max, a_max))
     turn = tt.turn_time(angle_from, angle_to)
     return arm + turn if tt.mode == "serial" else np.maximum(arm, turn)
@@ -231,7 +233,7 @@ def cycle_time(
     capture_s: float = CAPTURE_S,
     q_home: ArrayLike | None = None,
     turntable_rad: ArrayLike | None = None,
-    turntable: Turntable | None = None,
+    turntable: TurntableMotion | None = None,
     turntable_home_rad: float = 0.0,
     setup: ArrayLike | None = None,
     setup_change_s: float = SETUP_CHANGE_S,
@@ -241,7 +243,7 @@ def cycle_time(
     Parameters
     ----------
     qs : array_like, shape (v, 6)
-        Joint vectors (rad), e.g. the reachable rows of :class:`~.cell.Reach` ``q``.
+        Joint vectors (rad), e.g. the reachable rows of :class:`~.reach.Reach` ``q``.
     order : array_like of int, shape (v,)
         Each row's *position* in the visiting sequence (like ``Viewpoint.order``): row ``i`` is
         visited ``order[i]``-th among the rows of its setup. Values must be distinct; gaps are
@@ -255,8 +257,8 @@ def cycle_time(
         ``turntable_home_rad``.
     turntable_rad : array_like, shape (v,), optional
         Turntable angle (rad) of each row; default none: the turntable never turns.
-    turntable : Turntable, optional
-        Its limits and mode; default :class:`Turntable` ().
+    turntable : TurntableMotion, optional
+        Its limits and mode; default :class:`TurntableMotion` ().
     turntable_home_rad : float
         Its angle at home (rad). Default 0.
     setup : array_like of int, shape (v,), optional
@@ -274,50 +276,15 @@ def cycle_time(
     ValueError
         On a bad shape, non-finite joints, repeated ``order`` values or negative times.
     """
-    q = np.asarray(qs, dtype=float)
-    rank = np.asarray(order)
-    if q.ndim != 2 or q.shape[1] != 6:
-        raise ValueError(f"qs must have shape (v, 6), got {q.shape}")
-    if rank.shape != (q.shape[0],) or (rank.size and not np.issubdtype(rank.dtype, np.integer)):
-        raise ValueError(f"order must be {q.shape[0]} integers, got {rank!r}")
-    if len(np.unique(rank)) != rank.size:
-        raise ValueError("order values must be distinct")
-    if not np.all(np.isfinite(q)):
-        raise ValueError("qs must be finite (drop unreachable viewpoints first)")
+    q, rank, angles, group = _check_stops(qs, order, turntable_rad, setup)
     if settle_s < 0 or capture_s < 0 or setup_change_s < 0:
         raise ValueError("settle_s, capture_s and setup_change_s must be non-negative")
-    angles = np.zeros(q.shape[0]) if turntable_rad is None else np.asarray(turntable_rad, float)
-    if angles.shape != (q.shape[0],) or not np.all(np.isfinite(angles)):
-        raise ValueError(f"turntable_rad must be {q.shape[0]} finite angles, got {angles!r}")
-    group = np.zeros(q.shape[0], dtype=np.intp) if setup is None else np.asarray(setup)
-    if group.shape != (q.shape[0],) or (
-        group.size and (not np.issubdtype(group.dtype, np.integer) or group.min() < 0)
-    ):
-        raise ValueError(f"setup must be {q.shape[0]} non-negative integers, got {group!r}")
-    visit = np.lexsort((rank, group))  # setup-major, then each setup's order
-    groups = np.split(visit, np.flatnonzero(np.diff(group[visit])) + 1) if visit.size else []
-    # Home, one group, home, the next group, …, home: the arm parks for each setup change.
-    home_q = [] if q_home is None else [np.asarray(q_home, dtype=float).reshape(1, 6)]
-    home_a = [] if q_home is None else [np.array([turntable_home_rad])]
-    stops_q, stops_a = list(home_q), list(home_a)
-    for g in groups:
-        stops_q += [q[g], *home_q]
-        stops_a += [angles[g], *home_a]
-    path = np.concatenate(stops_q) if stops_q else np.zeros((0, 6))
-    turns = np.concatenate(stops_a) if stops_a else np.zeros(0)
-    tt = Turntable() if turntable is None else turntable
-    if len(path) >= 2:
-        moves = np.atleast_1d(
-            leg_time(
-                path[:-1], path[1:], turns[:-1], turns[1:], v_max=v_max, a_max=a_max, turntable=tt
-            )
-        )
-        turn_s = float(tt.turn_time(turns[:-1], turns[1:]).sum())
-    else:
-        moves, turn_s = np.zeros(0), 0.0
+    visit, n_groups, path, turns = _route(q, rank, angles, group, q_home, turntable_home_rad)
+    tt = TurntableMotion() if turntable is None else turntable
+    moves, turn_s = _legs(path, turns, v_max, a_max, tt)
     moves_s = float(moves.sum())
     stops_s = q.shape[0] * (settle_s + capture_s)
-    changes = max(len(groups) - 1, 0)
+    changes = max(n_groups - 1, 0)
     change_s = changes * float(setup_change_s)
     return CycleTime(
         total_s=moves_s + stops_s + change_s,
@@ -329,3 +296,65 @@ def cycle_time(
         setup_changes=changes,
         setup_change_s=change_s,
     )
+
+
+def _check_stops(
+    qs: ArrayLike, order: ArrayLike, turntable_rad: ArrayLike | None, setup: ArrayLike | None
+) -> tuple[FloatArray, NDArray[np.integer], FloatArray, NDArray[np.integer]]:
+    """The stops of :func:`cycle_time` as arrays: joints (v, 6), order, turntable angles and
+    setup indices (v,), defaults filled in; ValueError on what cycle_time refuses."""
+    q = np.asarray(qs, dtype=float)
+    rank = np.asarray(order)
+    if q.ndim != 2 or q.shape[1] != 6:
+        raise ValueError(f"qs must have shape (v, 6), got {q.shape}")
+    if rank.shape != (q.shape[0],) or (rank.size and not np.issubdtype(rank.dtype, np.integer)):
+        raise ValueError(f"order must be {q.shape[0]} integers, got {rank!r}")
+    if len(np.unique(rank)) != rank.size:
+        raise ValueError("order values must be distinct")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("qs must be finite (drop unreachable viewpoints first)")
+    angles = np.zeros(q.shape[0]) if turntable_rad is None else np.asarray(turntable_rad, float)
+    if angles.shape != (q.shape[0],) or not np.all(np.isfinite(angles)):
+        raise ValueError(f"turntable_rad must be {q.shape[0]} finite angles, got {angles!r}")
+    group = np.zeros(q.shape[0], dtype=np.intp) if setup is None else np.asarray(setup)
+    if group.shape != (q.shape[0],) or (
+        group.size and (not np.issubdtype(group.dtype, np.integer) or group.min() < 0)
+    ):
+        raise ValueError(f"setup must be {q.shape[0]} non-negative integers, got {group!r}")
+    return q, rank, angles, group
+
+
+def _route(
+    q: FloatArray,
+    rank: NDArray[np.integer],
+    angles: FloatArray,
+    group: NDArray[np.integer],
+    q_home: ArrayLike | None,
+    turntable_home_rad: float,
+) -> tuple[NDArray[np.intp], int, FloatArray, FloatArray]:
+    """The rows in visiting order, the number of setups visited, and the joints and turntable
+    angles of every stop in sequence, home included; assumes validated input."""
+    visit = np.lexsort((rank, group))  # setup-major, then each setup's order
+    groups = np.split(visit, np.flatnonzero(np.diff(group[visit])) + 1) if visit.size else []
+    # Home, one group, home, the next group, …, home: the arm parks for each setup change.
+    home_q = [] if q_home is None else [np.asarray(q_home, dtype=float).reshape(1, 6)]
+    home_a = [] if q_home is None else [np.array([turntable_home_rad])]
+    stops_q, stops_a = list(home_q), list(home_a)
+    for g in groups:
+        stops_q += [q[g], *home_q]
+        stops_a += [angles[g], *home_a]
+    path = np.concatenate(stops_q) if stops_q else np.zeros((0, 6))
+    turns = np.concatenate(stops_a) if stops_a else np.zeros(0)
+    return visit, len(groups), path, turns
+
+
+def _legs(
+    path: FloatArray, turns: FloatArray, v_max: ArrayLike, a_max: ArrayLike, tt: TurntableMotion
+) -> tuple[FloatArray, float]:
+    """Each leg's time (s) between consecutive stops, and the sum of the turntable's turns (s)."""
+    if len(path) < 2:
+        return np.zeros(0), 0.0
+    moves = np.atleast_1d(
+        leg_time(path[:-1], path[1:], turns[:-1], turns[1:], v_max=v_max, a_max=a_max, turntable=tt)
+    )
+    return moves, float(tt.turn_time(turns[:-1], turns[1:]).sum())

@@ -18,7 +18,7 @@ With several setups (:class:`~.cell.Setup`) the stops are grouped by setup, as i
 form their own closed tour from home, solved (and compared with that setup's paper order) on
 its own; the setup changes cost the same in either order.
 
-Each viewpoint keeps the configuration :func:`~.cell.reachability` chose along the paper order;
+Each viewpoint keeps the configuration :func:`~.reach.reachability` chose along the paper order;
 re-choosing IK branches along the new order could save more and is not done.
 """
 
@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.types import FloatArray
 from core.robot.motion import (
     A_MAX,
     CAPTURE_S,
@@ -37,14 +38,12 @@ from core.robot.motion import (
     SETUP_CHANGE_S,
     V_MAX,
     CycleTime,
-    Turntable,
+    TurntableMotion,
     cycle_time,
     leg_time,
 )
 
 __all__ = ["VisitOrder", "move_costs_ms", "tsp_order", "two_opt"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -77,7 +76,7 @@ def move_costs_ms(
     turntable_home_rad: float = 0.0,
     v_max: ArrayLike = V_MAX,
     a_max: ArrayLike = A_MAX,
-    turntable: Turntable | None = None,
+    turntable: TurntableMotion | None = None,
 ) -> NDArray[np.int64]:
     """Leg times (ms, rounded) between home (node 0) and every configuration (nodes 1…v).
 
@@ -143,7 +142,7 @@ def tsp_order(
     turntable_home_rad: float = 0.0,
     v_max: ArrayLike = V_MAX,
     a_max: ArrayLike = A_MAX,
-    turntable: Turntable | None = None,
+    turntable: TurntableMotion | None = None,
     settle_s: float = SETTLE_S,
     capture_s: float = CAPTURE_S,
     setup: ArrayLike | None = None,
@@ -154,7 +153,7 @@ def tsp_order(
     Parameters
     ----------
     qs : (v, 6) float, radians
-        Chosen configurations, e.g. the reachable rows of :class:`~.cell.Reach` ``q``.
+        Chosen configurations, e.g. the reachable rows of :class:`~.reach.Reach` ``q``.
     turntable_rad : (v,) float, radians
         Turntable angle of each row.
     paper_order : (v,) int

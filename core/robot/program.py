@@ -1,6 +1,6 @@
 """From a plan to the cell's program: reach every viewpoint, order the stops, light each one.
 
-The plan's viewpoints are in the part frame. :func:`~core.robot.cell.reachability`
+The plan's viewpoints are in the part frame. :func:`~core.robot.reach.reachability`
 finds each one's turntable angle and joint vector; those the cell cannot take are listed with
 their reason and the share of the surface they were responsible for, never dropped silently.
 The reachable ones are visited in the plan's order (the paper's bottom-to-top regions) or in
@@ -19,15 +19,15 @@ from numpy.typing import NDArray
 
 from common.execution import BlockedMove, ExecuteSettings, UnreachableView
 from common.models import Plan, Viewpoint
-from core.robot.cell import HOME_Q, Cell, Reach, camera_pose, reachability
+from common.types import FloatArray
+from core.robot.cell import HOME_Q, Cell, camera_pose
 from core.robot.collision import CollisionScene
 from core.robot.ordering import tsp_order
+from core.robot.reach import Reach, reachability
 from core.robot.routing import check_moves
 
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
-
-FloatArray = NDArray[np.float64]
 
 __all__ = ["CellProgram", "Program", "ProgramStep", "build_program"]
 

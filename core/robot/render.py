@@ -374,12 +374,7 @@ def render(
         else full_scale_w_m2
     )
     hit = frame.hit
-    faces = frame.face_ids[hit]
-    points_cam, normals_cam = to_camera(frame.pose, frame.points_m[hit], mesh.face_normals[faces])
-    assert normals_cam is not None
-    e = _shading_irradiance(ring, pattern, points_cam, normals_cam, frame.intrinsics)
-    radiance = np.zeros(hit.shape)
-    radiance[hit] = 255.0 * rho[faces] * (e / full + ambient)
+    radiance = _radiance(frame, mesh, ring, pattern, rho, full, ambient)
     coc = np.zeros(hit.shape)
     coc[hit] = (
         circle_of_confusion_m(camera, frame.depth_m[hit], frame.focus_distance_m)
@@ -389,6 +384,27 @@ def render(
         radiance = _defocus(radiance, coc / (2 * math.sqrt(2)))
     image = np.clip(np.rint(radiance), 0, 255).astype(np.uint8)
     return Render(frame=frame, image=image, coc_px=coc.astype(np.float32), pattern=pattern)
+
+
+def _radiance(
+    frame: Frame,
+    mesh: InspectionMesh,
+    ring: LedRing,
+    pattern: LedPattern,
+    rho: NDArray[np.float64],
+    full: float,
+    ambient: float,
+) -> NDArray[np.float64]:
+    """Grey level before defocus and rounding, per pixel: 255 · ρ · (E/E_full + ambient) where
+    the ray hits the part, 0 elsewhere; assumes validated input."""
+    hit = frame.hit
+    faces = frame.face_ids[hit]
+    points_cam, normals_cam = to_camera(frame.pose, frame.points_m[hit], mesh.face_normals[faces])
+    assert normals_cam is not None
+    e = _shading_irradiance(ring, pattern, points_cam, normals_cam, frame.intrinsics)
+    radiance = np.zeros(hit.shape)
+    radiance[hit] = 255.0 * rho[faces] * (e / full + ambient)
+    return radiance
 
 
 def _shading_irradiance(

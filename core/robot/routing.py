@@ -18,8 +18,6 @@ from core.robot.collision import CollisionScene
 
 __all__ = ["MoveChecks", "check_moves"]
 
-FloatArray = NDArray[np.float64]
-
 
 @dataclass(frozen=True, eq=False)
 class MoveChecks:

@@ -19,8 +19,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.types import FloatArray
 from core.robot.drivers import Shot
-from core.robot.kinematics import JointLimits, forward, inverse, nearest_solution
+from core.robot.ik import JointLimits, inverse, nearest_solution
+from core.robot.kinematics import forward
 from core.robot.lights import LedPattern, LedRing, led_ring
 from core.robot.motion import A_MAX, V_MAX
 
@@ -38,8 +40,6 @@ __all__ = [
     "SimTurntable",
     "trapezoid_progress",
 ]
-
-FloatArray = NDArray[np.float64]
 
 #: Wall-clock step (s) at which a simulated move advances and checks for a stop.
 _TICK_S = 0.01
@@ -273,6 +273,8 @@ class SimLights:
 
 @dataclass(frozen=True, eq=False)
 class _Scene:
+    """What the simulated camera images: the loaded part, its optics and the cell it sits in."""
+
     mesh: InspectionMesh
     caster: RayCaster
     camera: CameraModel

@@ -1,13 +1,12 @@
-"""Executing a plan on the cell: the program of steps, and the executor that drives the hardware.
+"""The executor: drives a cell's program through the hardware step by step, resuming from a journal.
 
-A *program* is the plan as the cell will take it: one step per reachable viewpoint, in visiting
-order, each with its turntable angle, joint target and LED levels; viewpoints the cell cannot
-take are listed apart with their reason and share of the surface. The *executor* runs a program
-through the driver interfaces of :mod:`core.robot.drivers`: turntable, lights,
-joint move, capture, then the image is written and the step journalled. Steps already in the
-journal are skipped, so a redelivered task never repeats a motion already done. It announces
-every command and capture through ``emit`` (the bus adapter publishes them, and the audit trail
-records them); it knows nothing of the bus.
+A *program* (:mod:`core.robot.program`) is the plan as the cell will take it: one step per
+reachable viewpoint, in visiting order, each with its turntable angle, joint target and LED
+levels. The executor runs it through the driver interfaces of :mod:`core.robot.drivers`:
+turntable, lights, joint move, capture, then the image is written and the step journalled.
+Steps already in the journal are skipped, so a redelivered task never repeats a motion already
+done. It announces every command and capture through ``emit`` (the bus adapter publishes them,
+and the audit trail records them); it knows nothing of the bus.
 """
 
 from __future__ import annotations
@@ -27,13 +26,14 @@ from pydantic import BaseModel
 
 from common.errors import ExecutionCancelledError, ExecutionError, ExecutionInterruptedError
 from common.execution import CaptureRecord, RobotAck, RobotCommand, StepReport
+from common.types import FloatArray
 from core.robot.drivers import (
     Camera,
     LightController,
     PartFixture,
     RobotDriver,
     Shot,
-    Turntable,
+    TurntableDriver,
 )
 from core.robot.image_message import encode_png
 from core.robot.lights import LedPattern
@@ -43,7 +43,6 @@ from services.robot_bridge.journal import Journal
 
 __all__ = ["Executor", "Hardware"]
 
-FloatArray = NDArray[np.float64]
 CommandName = Literal["moveJ", "turntable", "lights", "setup"]
 
 
@@ -52,7 +51,7 @@ class Hardware:
     """The cell's drivers."""
 
     robot: RobotDriver
-    turntable: Turntable
+    turntable: TurntableDriver
     camera: Camera
     lights: LightController
     fixture: PartFixture

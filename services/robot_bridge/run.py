@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -18,14 +19,14 @@ from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from common.errors import ExecutionError
-from common.execution import ExecutionReport
+from common.execution import ExecuteSettings, ExecutionReport
 from common.jobs import JobRequest
 from common.models import Plan, Viewpoint
 from common.wire import TaskLease
 from core.robot.cell import Cell
 from core.robot.drivers import Shot
 from core.robot.program import CellProgram, ProgramStep, build_program
-from core.tasks import TaskOutput
+from core.task_output import TaskOutput
 from services.robot_bridge.execution import Executor, Hardware
 
 if TYPE_CHECKING:
@@ -65,53 +66,25 @@ def execute_job(
     """Execute the plan of ``task`` on the executor's cell and report it.
 
     Raises:
+        ExecutionError: the task asks for no execution, or its plan or part does not fit.
         ExecutionCancelledError, ExecutionInterruptedError: from the executor.
     """
     from scipy.spatial import cKDTree
-    from threadpoolctl import threadpool_limits
 
     from common.raycast import RayCaster
-    from core.parts import PartSource, load_source
     from core.pipeline import verification_sample, verify_plan
     from core.robot.captures import recorded_points
 
-    request = JobRequest.from_bytes(fetch(task.blobs["request"]))
-    settings = request.execute
-    if settings is None:
-        raise ExecutionError(task.job_id, 0, "the job did not ask for execution")
-    plan_bytes = fetch(task.blobs["plan"])
-    try:
-        plan = Plan.model_validate_json(plan_bytes)
-    except ValidationError as exc:  # another attempt reads the same bytes: not retryable
-        raise ExecutionError(task.job_id, 0, f"the plan does not validate: {exc}") from exc
-    mesh_bytes = fetch(task.blobs["mesh"])
-    source = PartSource(request.part_name, request.file_name, mesh_bytes, request.units)
-    mesh = load_source(source, repair=request.repair)
-    if mesh.source_sha256 != plan.part.sha256:
-        raise ExecutionError(
-            task.job_id, 0, f"the plan is for another part than {source.file_name!r}"
-        )
+    job = _read_job(task, fetch)
+    plan, mesh, settings = job.plan, job.mesh, job.settings
     caster = RayCaster.for_mesh(mesh)
     cell = Cell.with_turntable(settings.turntable_stops)
     if settings.flip:
         cell = cell.with_flip(float(mesh.bounds[1, 2]))  # turned over onto its top
-    camera = request.camera
     sim_camera = executor.hw.camera
+    camera = job.request.camera
     sim_camera.load(mesh, caster, camera, cell, settings.image_px)  # type: ignore[attr-defined]
-    ring = executor.hw.lights.ring  # type: ignore[attr-defined]
-    kept = executor.journal.program(task.job_id)
-    if kept is not None:  # resuming: the steps journalled so far are steps of this program
-        cell_program = CellProgram.from_json(kept)
-    else:
-        with threadpool_limits(1):  # small least-squares fits: threads only contend
-            cell_program = build_program(
-                plan,
-                cell,
-                settings,
-                lighting=lambda vp: segment_lighting(mesh, caster, camera, ring, vp),
-                part=mesh if settings.collision_check else None,
-            )
-        executor.journal.keep_program(task.job_id, cell_program.to_json())
+    cell_program = _cell_program(task.job_id, job, executor, cell, caster)
 
     sample = verification_sample(mesh, plan.settings)
     tree = cKDTree(sample.points)
@@ -135,7 +108,7 @@ def execute_job(
     executed = float(seen.mean()) if len(seen) else 0.0
     report = ExecutionReport(
         job_id=task.job_id,
-        plan_sha256=hashlib.sha256(plan_bytes).hexdigest(),
+        plan_sha256=hashlib.sha256(job.plan_bytes).hexdigest(),
         settings=settings,
         steps=tuple(steps),
         unreachable=cell_program.unreachable,
@@ -154,6 +127,69 @@ def execute_job(
             "unreachable": len(cell_program.unreachable),
         },
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _Job:
+    """What an execute task reads from its blobs: the request, the plan and the part."""
+
+    request: JobRequest
+    settings: ExecuteSettings
+    plan: Plan
+    #: The plan's blob as fetched; the report names it by its hash.
+    plan_bytes: bytes
+    mesh: InspectionMesh
+
+
+def _read_job(task: TaskLease, fetch: Callable[[str], bytes]) -> _Job:
+    """The task's request, plan and part, checked to belong together.
+
+    Raises:
+        ExecutionError: not retryable: the job asked for no execution, the plan does not
+            validate, or it is for another part.
+    """
+    from core.parts import PartSource, load_source
+
+    request = JobRequest.from_bytes(fetch(task.blobs["request"]))
+    settings = request.execute
+    if settings is None:
+        raise ExecutionError(task.job_id, 0, "the job did not ask for execution")
+    plan_bytes = fetch(task.blobs["plan"])
+    try:
+        plan = Plan.model_validate_json(plan_bytes)
+    except ValidationError as exc:  # another attempt reads the same bytes: not retryable
+        raise ExecutionError(task.job_id, 0, f"the plan does not validate: {exc}") from exc
+    mesh_bytes = fetch(task.blobs["mesh"])
+    source = PartSource(request.part_name, request.file_name, mesh_bytes, request.units)
+    mesh = load_source(source, repair=request.repair)
+    if mesh.source_sha256 != plan.part.sha256:
+        raise ExecutionError(
+            task.job_id, 0, f"the plan is for another part than {source.file_name!r}"
+        )
+    return _Job(request, settings, plan, plan_bytes, mesh)
+
+
+def _cell_program(
+    job_id: str, job: _Job, executor: Executor, cell: Cell, caster: RayCaster
+) -> CellProgram:
+    """The job's program: the one journalled when resuming, else built and journalled now."""
+    from threadpoolctl import threadpool_limits
+
+    kept = executor.journal.program(job_id)
+    if kept is not None:  # resuming: the steps journalled so far are steps of this program
+        return CellProgram.from_json(kept)
+    mesh, camera, settings = job.mesh, job.request.camera, job.settings
+    ring = executor.hw.lights.ring  # type: ignore[attr-defined]
+    with threadpool_limits(1):  # small least-squares fits: threads only contend
+        cell_program = build_program(
+            job.plan,
+            cell,
+            settings,
+            lighting=lambda vp: segment_lighting(mesh, caster, camera, ring, vp),
+            part=mesh if settings.collision_check else None,
+        )
+    executor.journal.keep_program(job_id, cell_program.to_json())
+    return cell_program
 
 
 def segment_lighting(

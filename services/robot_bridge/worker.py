@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel
 
@@ -26,12 +26,16 @@ from common.errors import ExecutionCancelledError
 from common.execution import CaptureRecord
 from common.wire import Event, JobStatus, StatusRequest, TaskLease
 from common.worker import Compute, TaskResult, Worker, WorkerConfig, run_worker
+from core.stages import served_by
+
+if TYPE_CHECKING:
+    from services.robot_bridge.execution import Executor
 
 __all__ = ["STAGES", "BridgeConfig", "main"]
 
 log = logging.getLogger("vantage.robot_bridge")
 
-STAGES = ("execute",)
+STAGES = served_by("robot_bridge")
 
 
 @dataclass(frozen=True)
@@ -39,10 +43,11 @@ class BridgeConfig:
     """Settings of one robot bridge (one cell)."""
 
     worker: WorkerConfig
+    #: Journal and images: ``<state_dir>/journal.sqlite``, ``<state_dir>/images/<job>/``; no
+    #: default, the command line chooses it (per user, never the working directory).
+    state_dir: Path
     #: Name of the cell on the bus (``robot/<cell>/...``).
     cell: str = "cell-0"
-    #: Journal and images: ``<state_dir>/journal.sqlite``, ``<state_dir>/images/<job>/``.
-    state_dir: Path = Path(".vantage/robot")
     #: Simulated seconds per wall-clock second (``inf``: motion takes no wall time).
     speedup: float = 20.0
 
@@ -98,17 +103,7 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
         emit_image=emit_image,
     )
 
-    def on_event(_: str, payload: bytes) -> None:
-        event = Event.model_validate_json(payload)
-        if event.kind == "job_cancelled":
-            log.warning("job %s cancelled: stopping the arm", event.job_id)
-            executor.cancel()
-        elif event.kind in ("requeued", "dead") and event.stage == "execute":
-            # the lease is lost (expired, or this bridge was taken for gone): the task is
-            # someone else's now, so this cell must not drive it on
-            log.warning("job %s: execute task %s; stopping the arm", event.job_id, event.kind)
-            executor.cancel()
-
+    on_event = _canceller(executor)
     bus.subscribe(keys.robot(config.cell, "stop"), lambda *_: executor.pause())
     bus.subscribe(keys.robot(config.cell, "resume"), lambda *_: executor.resume())
 
@@ -133,3 +128,21 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
             unsubscribe()
 
     return compute
+
+
+def _canceller(executor: Executor) -> Callable[[str, bytes], None]:
+    """A handler of the job's events that stops the arm once the job is cancelled or its
+    execute task is no longer this bridge's."""
+
+    def on_event(_: str, payload: bytes) -> None:
+        event = Event.model_validate_json(payload)
+        if event.kind == "job_cancelled":
+            log.warning("job %s cancelled: stopping the arm", event.job_id)
+            executor.cancel()
+        elif event.kind in ("requeued", "dead") and event.stage == "execute":
+            # the lease is lost (expired, or this bridge was taken for gone): the task is
+            # someone else's now, so this cell must not drive it on
+            log.warning("job %s: execute task %s; stopping the arm", event.job_id, event.kind)
+            executor.cancel()
+
+    return on_event

@@ -56,6 +56,7 @@ def planned() -> PlanRun:
     )
 
 
+@pytest.mark.slow
 def test_captures_cover_what_the_plan_verified(planned: PlanRun) -> None:
     mesh = hollow_cylinder()
     caster = RayCaster.for_mesh(mesh)
@@ -85,6 +86,7 @@ def test_captures_cover_what_the_plan_verified(planned: PlanRun) -> None:
     assert image.ratio >= circle.ratio and image.recall >= circle.recall
 
 
+@pytest.mark.slow
 def test_full_renders_of_plan_views_show_their_segment_lit(planned: PlanRun) -> None:
     """Full renders (adaptive LEDs, shading, defocus) of a few of the plan's views at 256 px."""
     mesh = hollow_cylinder()

@@ -9,8 +9,9 @@ import time
 import numpy as np
 import pytest
 
+from core.robot.bodies import FixtureBody, segment_distance
 from core.robot.cell import DEFAULT_FIXTURE_M, HOME_Q, Cell
-from core.robot.collision import CollisionScene, FixtureBody, segment_distance
+from core.robot.collision import CollisionScene
 from core.robot.kinematics import DH_A, DH_D, forward, link_frames
 from core.shapes import hollow_cylinder
 

@@ -1,4 +1,5 @@
-"""UR5e kinematics: the home pose, FK against a plain DH product, IK round trips and selection."""
+"""UR5e forward and inverse kinematics: the home pose, FK against a plain DH product, IK round
+trips and selection."""
 
 from __future__ import annotations
 
@@ -8,17 +9,14 @@ import time
 import numpy as np
 import pytest
 
-from core.robot.kinematics import (
-    DH_A,
-    DH_ALPHA,
-    DH_D,
+from core.robot.ik import (
     SOLUTION_BRANCHES,
     IKSolutions,
     JointLimits,
-    forward,
     inverse,
     nearest_solution,
 )
+from core.robot.kinematics import DH_A, DH_ALPHA, DH_D, forward
 
 TWO_PI = 2.0 * math.pi
 

@@ -102,9 +102,9 @@ def test_cycle_time_with_home_and_edge_cases():
 
 
 def test_turntable_turn_by_hand():
-    from core.robot.motion import Turntable
+    from core.robot.motion import TurntableMotion
 
-    tt = Turntable(v_max=1.0, a_max=2.0, settle_s=0.3)
+    tt = TurntableMotion(v_max=1.0, a_max=2.0, settle_s=0.3)
     # π/2 ≥ v²/a = 0.5: trapezoid π/2 / 1 + 1/2, then the settle
     assert tt.turn_time(0.0, math.pi / 2) == pytest.approx(math.pi / 2 + 0.5 + 0.3, abs=1e-12)
     # 3π/2 forward is π/2 backward; no turn, no settle
@@ -115,7 +115,7 @@ def test_turntable_turn_by_hand():
 
 
 def test_cycle_time_adds_turntable_moves_serially_or_in_parallel():
-    from core.robot.motion import Turntable
+    from core.robot.motion import TurntableMotion
 
     qs = np.stack([single(0, 0.1), single(0, 0.2)])
     angles = [0.0, math.pi / 2]
@@ -127,7 +127,7 @@ def test_cycle_time_adds_turntable_moves_serially_or_in_parallel():
     assert serial.total_s == pytest.approx(arm.total_s + 2 * turn, abs=1e-12)
     assert arm.turntable_s == 0.0
     par = cycle_time(
-        qs, [0, 1], turntable_rad=angles, q_home=Z, turntable=Turntable(mode="parallel")
+        qs, [0, 1], turntable_rad=angles, q_home=Z, turntable=TurntableMotion(mode="parallel")
     )
     legs = np.array(arm.move_times_s)
     want = legs[0] + max(legs[1], turn) + max(legs[2], turn)

@@ -14,9 +14,10 @@ from common.errors import ExecutionCancelledError, ExecutionError, ExecutionInte
 from common.execution import CaptureRecord, RobotAck, RobotCommand
 from common.models import Viewpoint
 from common.raycast import RayCaster
-from core.robot.cell import HOME_Q, Cell, camera_pose, reachability
+from core.robot.cell import HOME_Q, Cell, camera_pose
 from core.robot.drivers import Shot
 from core.robot.program import Program, ProgramStep
+from core.robot.reach import reachability
 from core.shapes import hollow_cylinder
 from services.robot_bridge.execution import Executor
 from services.robot_bridge.journal import Journal
@@ -162,6 +163,7 @@ def test_cancel_stops_the_arm_mid_trajectory(part, tmp_path: Path) -> None:
     assert slow.images == [] and slow.journal.done("job-1") == {}
 
 
+@pytest.mark.slow
 def test_pause_holds_mid_trajectory_and_resume_finishes_the_move(part, tmp_path: Path) -> None:
     cell = Cell()
     program = _program(part, _outer_wall_views(1), cell)
