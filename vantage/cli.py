@@ -1,137 +1,81 @@
-"""The ``vantage`` command: plan a part, benchmark the planner.
+"""The ``vantage`` command: plan a part, benchmark the planner, run and use a cluster.
 
 Heavy libraries (open3d, scikit-learn, scikit-optimize) are imported only by the commands that
-need them, so ``vantage --help`` answers at once.
+need them, so ``vantage --help`` answers at once. The options' defaults and choices come from
+the settings they fill (`vantage.options`), so each lives in one place.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from common.bus import DEFAULT_ENDPOINT
 from common.errors import VantageError
-
-if TYPE_CHECKING:
-    from common.models import PlanSettings
+from common.paths import state_home
+from common.worker import WorkerConfig
+from services.dispatcher.retry import RetryPolicy
+from services.dispatcher.service import DispatcherConfig
+from services.robot_bridge.worker import BridgeConfig
+from vantage.cluster import GroupSpec
+from vantage.options import (
+    add_bus_options,
+    add_execute_options,
+    add_field_option,
+    add_part_argument,
+    add_plan_option,
+    add_plan_options,
+    add_units_option,
+    default_of,
+    plan_settings,
+    shown,
+)
 
 __all__ = ["main"]
 
+if TYPE_CHECKING:
+    _Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
 
-def _add_plan_options(parser: argparse.ArgumentParser) -> None:
-    """Options shared by every command that plans."""
-    parser.add_argument(
-        "--camera", default="paper", help="camera preset name or .json/.yaml file (default: paper)"
-    )
-    parser.add_argument(
-        "--search",
-        choices=["auto", "bo", "exp"],
-        default="auto",
-        help="stage-2 search for K (default: auto, chosen per patch)",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random choice")
-    parser.add_argument(
-        "--points-per-fov",
-        type=float,
-        default=100.0,
-        help="planning sample points per FOV circle (default: 100)",
-    )
-    parser.add_argument(
-        "--max-incidence-deg",
-        type=float,
-        default=60.0,
-        help="largest imaged angle between normal and view ray (default: 60)",
-    )
-    parser.add_argument("--regions", type=int, default=6, help="viewpoint regions (default: 6)")
-    parser.add_argument(
-        "--presegment",
-        choices=["none", "region-growing"],
-        default="none",
-        help="grow smooth faces over normals and curvature first and run stage 1 within "
-        "each, so no patch straddles an edge (default: none, the paper's method)",
-    )
-    parser.add_argument(
-        "--planar-restarts",
-        type=int,
-        default=1,
-        help="stage-1 k-means++ initialisations tried per K (default: 1, the paper's method)",
-    )
-    parser.add_argument(
-        "--repair",
-        action="store_true",
-        help="drop degenerate and duplicate faces instead of refusing the mesh",
-    )
-    parser.add_argument(
-        "--method",
-        choices=["paper", "cover"],
-        default="paper",
-        help="paper: the paper's segmentation (default); cover: coverage-driven set cover",
-    )
-    parser.add_argument(
-        "--footprint",
-        choices=["circle", "square"],
-        default="circle",
-        help="what a view images: the FOV circle (default) or the square ROI (--method cover)",
-    )
-    parser.add_argument(
-        "--ilp-seconds",
-        type=float,
-        default=0.0,
-        help="with --method cover: time limit of the ILP polish (default: 0, skipped)",
-    )
-    parser.add_argument(
-        "--region-mm2",
-        type=float,
-        default=4000.0,
-        help="with --method cover: surface area per region shard, which cluster workers plan "
-        "side by side; each shard boundary costs a few views (default: 4000)",
-    )
+#: Where the commands that plan write the plan unless ``--out`` says otherwise.
+_PLAN_OUT = Path("plan.json")
 
 
-def plan_settings(args: argparse.Namespace) -> PlanSettings:
-    """The `PlanSettings` the options of `_add_plan_options` ask for."""
-    from common.models import PlanSettings
-
-    return PlanSettings(
-        seed=args.seed,
-        search=args.search,
-        points_per_fov=args.points_per_fov,
-        max_incidence_deg=args.max_incidence_deg,
-        regions=args.regions,
-        presegment=args.presegment.replace("-", "_"),
-        planar_restarts=args.planar_restarts,
-        method=args.method,
-        footprint=args.footprint,
-        ilp_seconds=args.ilp_seconds,
-        cover_region_mm2=args.region_mm2,
-    )
-
-
-def _parser() -> argparse.ArgumentParser:
+def _parser(state: Path) -> argparse.ArgumentParser:
+    """The command line; ``state`` is the per-user state directory the defaults live in."""
     parser = argparse.ArgumentParser(
         prog="vantage", description="Plan robotic visual inspection of precision parts."
     )
+    parser.set_defaults(state_home=state)
     sub = parser.add_subparsers(dest="command", required=True)
-
     plan = sub.add_parser("plan", help="plan the viewpoints that image a part completely")
-    plan.add_argument(
-        "part",
-        help="mesh file (STL/OBJ/PLY), bundled part name (wing, ring, ...) "
-        "or generated part (hollow_cylinder)",
+    add_part_argument(plan)
+    add_plan_options(plan)
+    _add_plan_outputs(plan)
+    _add_bench(sub)
+    camera = sub.add_parser("camera", help="show a camera's derived optics")
+    camera.add_argument(
+        "camera", nargs="?", default="paper", help="preset or .json/.yaml file (default: paper)"
     )
-    plan.add_argument(
-        "--units",
-        choices=["mm", "cm", "m", "in"],
-        help="units of the mesh file (required for files)",
-    )
-    _add_plan_options(plan)
-    plan.add_argument("--out", type=Path, default=Path("plan.json"), help="plan JSON to write")
-    plan.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
-    plan.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
-    plan.add_argument("--quiet", action="store_true", help="no progress display")
+    _add_cluster_commands(sub, state)
+    return parser
 
+
+def _add_plan_outputs(parser: argparse.ArgumentParser) -> None:
+    """What ``plan`` and ``run`` write: the plan, its picture and scene; and their progress."""
+    parser.add_argument(
+        "--out", type=Path, default=_PLAN_OUT, help=f"plan JSON to write (default: {_PLAN_OUT})"
+    )
+    parser.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
+    parser.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+
+
+def _add_bench(sub: _Subparsers) -> None:
+    """``vantage bench``: which parts, which benchmark, and the settings they are planned with."""
     bench = sub.add_parser("bench", help="benchmark the planner on a set of parts")
     bench.add_argument(
         "--manifest", type=Path, help="parts manifest (default: the bundled paper parts)"
@@ -154,18 +98,13 @@ def _parser() -> argparse.ArgumentParser:
         help="plan the generated parts the planner was not tuned on (twisted blade, bracket "
         "with holes, channel, torus, blind-hole block) instead of the paper's",
     )
-    bench.add_argument("--seed", type=int, default=0)
+    add_plan_option(bench, "--seed")
     bench.add_argument(
         "--presegment",
         action="store_true",
         help="plan every part without and with region-growing pre-segmentation, side by side",
     )
-    bench.add_argument(
-        "--planar-restarts",
-        type=int,
-        default=1,
-        help="stage-1 k-means++ initialisations tried per K (default: 1)",
-    )
+    add_plan_option(bench, "--planar-restarts")
     bench.add_argument(
         "--methods",
         help="compare planning methods side by side, e.g. paper,cover (default: paper only)",
@@ -174,6 +113,11 @@ def _parser() -> argparse.ArgumentParser:
         "--footprints",
         help="with --methods: footprints to compare, e.g. circle,square (default: circle)",
     )
+    _add_bench_cluster_options(bench)
+
+
+def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
+    """``vantage bench --cluster``: the local cluster benchmark and what it runs."""
     bench.add_argument(
         "--cluster",
         action="store_true",
@@ -205,106 +149,141 @@ def _parser() -> argparse.ArgumentParser:
         help="with --cluster: every process records to MCAP (compare with and without)",
     )
 
-    camera = sub.add_parser("camera", help="show a camera's derived optics")
-    camera.add_argument("camera", nargs="?", default="paper")
 
-    _add_cluster_commands(sub)
-    return parser
-
-
-def _add_bus_options(parser: argparse.ArgumentParser) -> None:
-    """Where the bus is: the router endpoint, the namespace, an optional zenoh config file."""
-    parser.add_argument(
-        "--connect",
-        default=None,
-        help="router endpoint (default: tcp/127.0.0.1:7447, or the endpoints "
-        "of --zenoh-config when given)",
-    )
-    parser.add_argument(
-        "--namespace",
-        default="default",
-        help="key namespace: vantage/<namespace>/... (default: default)",
-    )
-    parser.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config file")
-
-
-def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
+    """The commands that run a cluster's processes, use a cluster, or read what it recorded."""
     router = sub.add_parser("router", help="run a zenoh router (single-host deployments)")
     router.add_argument(
         "--listen",
         action="append",
         default=None,
-        help="endpoint to listen on (default: tcp/127.0.0.1:7447, or the "
+        help=f"endpoint to listen on (default: {DEFAULT_ENDPOINT}, or the "
         "endpoints of --zenoh-config when given)",
     )
     router.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 router config file")
+    _add_dispatcher(sub, state)
+    _add_worker(sub, state)
+    up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
+    _add_group_options(up)
+    _add_run(sub)
+    _add_submit(sub)
+    _add_job_commands(sub)
+    _add_reach(sub)
+    _add_audit(sub)
+    _add_replay(sub)
+    dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
+    add_bus_options(dead)
+    dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
 
+
+def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
+    """``vantage dispatcher``: the job queue, its leases and retries (`DispatcherConfig`)."""
     disp = sub.add_parser("dispatcher", help="run the job queue")
-    _add_bus_options(disp)
-    disp.add_argument("--data-dir", type=Path, default=Path(".vantage/queue"))
-    disp.add_argument("--lease-ttl-s", type=float, default=30.0)
-    disp.add_argument("--max-attempts", type=int, default=3)
+    add_bus_options(disp)
+    disp.add_argument(
+        "--data-dir",
+        type=Path,
+        default=state / "queue",
+        help="the durable queue (default: %(default)s)",
+    )
+    add_field_option(
+        disp,
+        "--lease-ttl-s",
+        DispatcherConfig,
+        "lease_ttl_s",
+        "seconds from a worker's last heartbeat until its lease lapses (default: {default})",
+    )
+    add_field_option(
+        disp,
+        "--max-attempts",
+        RetryPolicy,
+        "max_attempts",
+        "attempts before a task is dead-lettered, the first run included (default: {default})",
+    )
     disp.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
 
+
+def _add_worker(sub: _Subparsers, state: Path) -> None:
+    """``vantage worker``: a stage worker (`WorkerConfig`) or a robot bridge (`BridgeConfig`)."""
     worker = sub.add_parser("worker", help="run a stage worker")
     worker.add_argument("kind", choices=["segmenter", "viewpoint", "robot_bridge"])
-    _add_bus_options(worker)
+    add_bus_options(worker)
     worker.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
     worker.add_argument("--worker-id", help="name (default: <kind>-<host>); the pid is appended")
-    worker.add_argument(
+    add_field_option(
+        worker,
         "--heartbeat-s",
-        type=float,
-        default=1.0,
-        help="longest interval between heartbeats (capped at TTL/4)",
+        WorkerConfig,
+        "heartbeat_s",
+        "longest interval between heartbeats, capped at TTL/4 (default: {default})",
     )
-    worker.add_argument(
-        "--task-delay-ms", type=int, default=0, help="drills only: add this delay to every task"
+    add_field_option(
+        worker,
+        "--task-delay-ms",
+        WorkerConfig,
+        "task_delay_ms",
+        "drills only: add this delay to every task (default: {default})",
     )
     bridge = worker.add_argument_group("robot_bridge")
-    bridge.add_argument("--cell", default="cell-0", help="cell name on the bus (robot/<cell>/...)")
+    add_field_option(
+        bridge,
+        "--cell",
+        BridgeConfig,
+        "cell",
+        "cell name on the bus, robot/<cell>/... (default: {default})",
+    )
     bridge.add_argument(
         "--state-dir",
         type=Path,
-        default=Path(".vantage/robot"),
-        help="the cell's journal of done steps and its images",
+        default=state / "robot",
+        help="the cell's journal of done steps and its images (default: %(default)s)",
     )
-    bridge.add_argument(
+    add_field_option(
+        bridge,
         "--speedup",
-        type=float,
-        default=20.0,
-        help="simulated seconds per second of the simulated cell (inf: instant)",
+        BridgeConfig,
+        "speedup",
+        "simulated seconds per second of the simulated cell, inf: instant (default: {default})",
     )
 
-    up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
-    _add_group_options(up)
 
+def _add_run(sub: _Subparsers) -> None:
+    """``vantage run``: ``plan`` on a local cluster started for the job."""
     run = sub.add_parser(
         "run",
         help="up + submit + wait + shut down: plan a part on a local "
         "cluster (same options and plan file as `plan`)",
     )
-    run.add_argument("part")
-    run.add_argument("--units", choices=["mm", "cm", "m", "in"])
-    _add_plan_options(run)
+    add_part_argument(run)
+    add_plan_options(run)
     _add_group_options(run)
-    run.add_argument("--out", type=Path, default=Path("plan.json"))
-    run.add_argument("--plot", type=Path)
-    run.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
-    run.add_argument("--quiet", action="store_true")
-    _add_execute_options(run)
+    _add_plan_outputs(run)
+    add_execute_options(run)
     run.add_argument("--images", type=Path, help="with --execute: copy the captured images here")
 
-    submit = sub.add_parser("submit", help="submit a part to a running cluster")
-    submit.add_argument("part")
-    submit.add_argument("--units", choices=["mm", "cm", "m", "in"])
-    _add_plan_options(submit)
-    _add_bus_options(submit)
-    submit.add_argument("--idempotency-key")
-    submit.add_argument("--wait", action="store_true", help="follow progress, write the plan")
-    submit.add_argument("--out", type=Path, default=Path("plan.json"))
-    submit.add_argument("--quiet", action="store_true")
-    _add_execute_options(submit)
 
+def _add_submit(sub: _Subparsers) -> None:
+    """``vantage submit``: a part to a running cluster, optionally followed to its plan."""
+    submit = sub.add_parser("submit", help="submit a part to a running cluster")
+    add_part_argument(submit)
+    add_plan_options(submit)
+    add_bus_options(submit)
+    submit.add_argument(
+        "--idempotency-key", help="a resubmission with the same key returns the existing job"
+    )
+    submit.add_argument("--wait", action="store_true", help="follow progress, write the plan")
+    submit.add_argument(
+        "--out",
+        type=Path,
+        default=_PLAN_OUT,
+        help=f"with --wait: plan JSON to write (default: {_PLAN_OUT})",
+    )
+    submit.add_argument("--quiet", action="store_true", help="no progress display")
+    add_execute_options(submit)
+
+
+def _add_job_commands(sub: _Subparsers) -> None:
+    """``vantage status``, ``result`` and ``cancel``: one job of a running cluster."""
     for name, text in (
         ("status", "show a job's state"),
         ("result", "write a job's plan"),
@@ -312,16 +291,24 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     ):
         cmd = sub.add_parser(name, help=text)
         cmd.add_argument("job_id")
-        _add_bus_options(cmd)
+        add_bus_options(cmd)
         if name == "result":
-            cmd.add_argument("--out", type=Path, default=Path("plan.json"))
+            cmd.add_argument(
+                "--out",
+                type=Path,
+                default=_PLAN_OUT,
+                help=f"plan JSON to write (default: {_PLAN_OUT})",
+            )
 
+
+def _add_reach(sub: _Subparsers) -> None:
+    """``vantage reach``: a plan's viewpoints on the UR5e cell."""
     reach = sub.add_parser(
         "reach",
         help="which viewpoints of a plan a UR5e cell reaches without collisions, and "
         "the cycle time in the paper's and a TSP order",
     )
-    reach.add_argument("plan", type=Path)
+    reach.add_argument("plan", type=Path, help="the plan JSON")
     reach.add_argument(
         "--turntable",
         type=int,
@@ -352,14 +339,17 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     reach.add_argument(
         "--part", help="the part the plan was made for (default: the plan's part name)"
     )
-    reach.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    add_units_option(reach)
     reach.add_argument(
         "--no-collision",
         action="store_true",
         help="skip collision checks (arm and camera against part, fixture, table, itself)",
     )
-    reach.add_argument("--json", action="store_true")
+    reach.add_argument("--json", action="store_true", help="print JSON instead of text")
 
+
+def _add_audit(sub: _Subparsers) -> None:
+    """``vantage audit``: timeline, export-scene and recover."""
     audit = sub.add_parser("audit", help="read audit trails (MCAP files or folders)")
     audit_sub = audit.add_subparsers(dest="audit_command", required=True)
     tl = audit_sub.add_parser("timeline", help="a job's merged, time-ordered story")
@@ -370,14 +360,19 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     scene = audit_sub.add_parser("export-scene", help="a plan's Foxglove scene (MCAP)")
     scene.add_argument("plan", type=Path, help="the plan JSON")
     scene.add_argument("--part", required=True, help="the part it was planned for")
-    scene.add_argument("--units", choices=["mm", "cm", "m", "in"])
+    add_units_option(scene)
     scene.add_argument("--job", help="job id to note in the scene's metadata")
-    scene.add_argument("--out", type=Path, default=Path("scene.mcap"))
+    scene.add_argument(
+        "--out", type=Path, default=Path("scene.mcap"), help="scene to write (default: scene.mcap)"
+    )
 
     rec = audit_sub.add_parser("recover", help="rewrite an unfinished file as a valid one")
     rec.add_argument("file", type=Path)
     rec.add_argument("--out", type=Path, help="default: FILE with .recovered.mcap")
 
+
+def _add_replay(sub: _Subparsers) -> None:
+    """``vantage replay``: a recorded job re-run and checked, or republished onto the bus."""
     replay = sub.add_parser(
         "replay", help="re-run a recorded job and check it, or republish it onto the bus"
     )
@@ -398,54 +393,41 @@ def _add_cluster_commands(sub: argparse._SubParsersAction) -> None:  # type: ign
     replay.add_argument(
         "--events", action="store_true", help="with --republish, also publish the recorded events"
     )
-    _add_bus_options(replay)
-
-    dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
-    _add_bus_options(dead)
-    dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
-
-
-def _add_execute_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("execution on the cell")
-    group.add_argument(
-        "--execute", action="store_true", help="drive the plan on the (simulated) UR5e cell"
-    )
-    group.add_argument(
-        "--order",
-        choices=["paper", "tsp"],
-        default="paper",
-        help="visiting order: the plan's regions, or the shortest joint-space tour",
-    )
-    group.add_argument(
-        "--turntable-stops", type=int, default=8, help="turntable angles to try (1: none)"
-    )
-    group.add_argument("--image-px", type=int, default=256, help="simulated image side (px)")
-    group.add_argument(
-        "--path-check",
-        choices=["report", "refuse"],
-        default="report",
-        help="a move between stops that collides: report it, or leave its stop out",
-    )
-    group.add_argument(
-        "--execution",
-        type=Path,
-        help="where the execution report goes (default: execution.json beside --out)",
-    )
+    add_bus_options(replay)
 
 
 def _add_group_options(parser: argparse.ArgumentParser) -> None:
+    """The local group ``up`` and ``run`` start (`GroupSpec`); unset options leave the
+    ``--config`` file's values, or the group's defaults."""
     parser.add_argument(
         "--config", type=Path, help="launch config (see deploy/local.toml); options given here win"
     )
-    parser.add_argument("--segmenters", type=int, default=None, help="default: 2")
+    parser.add_argument(
+        "--segmenters",
+        type=int,
+        default=None,
+        help=f"segmenter workers (default: {default_of(GroupSpec, 'segmenters')})",
+    )
     parser.add_argument(
         "--port",
         type=int,
         default=None,
-        help="router port on 127.0.0.1 (default: 7447 for up, a free one for run)",
+        help=f"router port on 127.0.0.1 (default: {default_of(GroupSpec, 'port')} for up, "
+        "a free one for run)",
     )
-    parser.add_argument("--namespace", default=None, help="default: default")
-    parser.add_argument("--data-dir", type=Path, default=None)
+    parser.add_argument(
+        "--namespace",
+        default=None,
+        help=f"key namespace: vantage/<namespace>/... (default: "
+        f"{default_of(GroupSpec, 'namespace')})",
+    )
+    parser.add_argument(
+        "--data-dir",
+        type=Path,
+        default=None,
+        help="the dispatcher's queue (default: a temporary directory for run, "
+        "$XDG_STATE_HOME/vantage/queue or ~/.local/state/vantage/queue for up)",
+    )
     parser.add_argument(
         "--audit-dir",
         type=Path,
@@ -456,19 +438,21 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         "--robot-dir",
         type=Path,
         default=None,
-        help="the robot bridge's journal and images (default: a temporary directory for run)",
+        help="the robot bridges' journals and images, in <dir>/cell-<i> (default: a temporary "
+        "directory for run, $XDG_STATE_HOME/vantage/robot or ~/.local/state/vantage/robot for up)",
     )
     parser.add_argument(
         "--speedup",
         type=float,
         default=None,
-        help="simulated cell seconds per second (default: 20)",
+        help="simulated cell seconds per second "
+        f"(default: {shown(default_of(GroupSpec, 'speedup'))})",
     )
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``vantage`` console script."""
-    args = _parser().parse_args(argv)
+    args = _parser(state_home(os.environ)).parse_args(argv)
     try:
         if args.command == "plan":
             return _plan(args)
@@ -517,7 +501,7 @@ def _plan(args: argparse.Namespace) -> int:
         from core.scene import export_scene
 
         export_scene(run, mesh, args.scene)
-    from vantage.commands import summary_line
+    from vantage.commands.plan_output import summary_line
 
     m = run.plan.metrics
     print(summary_line(run.plan, run.planning_seconds))

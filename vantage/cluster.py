@@ -37,7 +37,9 @@ class GroupSpec:
 
     port: int = 7447
     namespace: str = "default"
-    data_dir: Path = Path(".vantage/queue")
+    #: The dispatcher's queue (the command line's default: ``<state home>/queue``, see
+    #: `common.paths.state_home`).
+    data_dir: Path = field(kw_only=True)
     segmenters: int = 2
     viewpoints: int = 1
     lease_ttl_s: float = 30.0
@@ -51,8 +53,9 @@ class GroupSpec:
     log_dir: Path | None = None
     #: Robot bridges (simulated cells) to start; each executes one job's plan at a time.
     bridges: int = 1
-    #: Bridge ``i`` keeps its journal and images in ``<robot_dir>/cell-<i>``.
-    robot_dir: Path = Path(".vantage/robot")
+    #: Bridge ``i`` keeps its journal and images in ``<robot_dir>/cell-<i>`` (the command
+    #: line's default: ``<state home>/robot``).
+    robot_dir: Path = field(kw_only=True)
     #: Simulated cell seconds per wall-clock second.
     speedup: float = 20.0
 
@@ -61,8 +64,9 @@ class GroupSpec:
         return f"tcp/127.0.0.1:{self.port}"
 
     @classmethod
-    def from_toml(cls, path: Path, **overrides: object) -> GroupSpec:
-        """Read a launch config such as ``deploy/local.toml``; ``overrides`` win over it."""
+    def from_toml(cls, path: Path, *, state: Path, **overrides: object) -> GroupSpec:
+        """Read a launch config such as ``deploy/local.toml``; ``overrides`` win over it, and
+        the state directories it does not name go under ``state`` (`common.paths.state_home`)."""
         import tomllib
 
         raw = tomllib.loads(path.read_text())
@@ -82,7 +86,7 @@ class GroupSpec:
         unknown = set(raw) - known
         if unknown:
             raise ValueError(f"{path}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
-        fields: dict[str, object] = {}
+        fields: dict[str, object] = {"data_dir": state / "queue", "robot_dir": state / "robot"}
         if "router_endpoint" in raw:
             host, _, port = str(raw["router_endpoint"]).removeprefix("tcp/").rpartition(":")
             if host != "127.0.0.1":

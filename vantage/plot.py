@@ -59,7 +59,6 @@ def render_plan(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
 
     path = Path(path)
     plan = run.plan
@@ -100,15 +99,33 @@ def render_plan(
         side = "front" if col == 0 else "back (opposite side)"
         _panel_title(fig, view_cells[col], f"segments and viewpoints — {side}")
 
+    _draw_coverage(fig, cov_cell, run, lo, hi, scale)
+    _draw_metrics(fig, text_cell, run)
+
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def _draw_coverage(
+    fig: Any,
+    cell: Any,
+    run: PlanRun,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    scale: float,
+) -> None:
+    """The verification points from the front: covered grey (a subsample), uncovered red, the
+    uncovered on the far side as red rings; each point faces as its nearest sample point."""
     cov = run.coverage
-    ax = fig.add_subplot(cov_cell, projection="3d", computed_zorder=False)
+    ax = fig.add_subplot(cell, projection="3d", computed_zorder=False)
     elev, azim = _VIEWS[0]
     eye = _eye(elev, azim)
     _setup_axes(ax, lo, hi, scale, elev, azim)
     vpoints = np.asarray(cov.points, dtype=float)
     covered = np.asarray(cov.covered, dtype=bool)
-    _, nearest = cKDTree(points).query(vpoints)
-    vfront = normals[nearest] @ eye > _FACING
+    _, nearest = cKDTree(np.asarray(run.sample.points, dtype=float)).query(vpoints)
+    vfront = np.asarray(run.sample.normals, dtype=float)[nearest] @ eye > _FACING
     shown = np.flatnonzero(covered & vfront)
     if len(shown) > _MAX_COVERED_DRAWN:
         rng = np.random.default_rng(0)
@@ -120,9 +137,14 @@ def render_plan(
         *(vpoints[back_miss] * scale).T, facecolors="none", edgecolors=_UNCOVERED, s=10, lw=0.5
     )
     ax.scatter(*(vpoints[front_miss] * scale).T, c=_UNCOVERED, s=10, linewidths=0)
-    _panel_title(fig, cov_cell, "verified coverage — front")
+    _panel_title(fig, cell, "verified coverage — front")
 
-    text_ax = fig.add_subplot(text_cell)
+
+def _draw_metrics(fig: Any, cell: Any, run: PlanRun) -> None:
+    """The plan's metrics as text, with the legend of the coverage panel."""
+    from matplotlib.lines import Line2D
+
+    text_ax = fig.add_subplot(cell)
     text_ax.axis("off")
     text_ax.text(
         0.04, 0.98, _metrics_text(run), va="top", ha="left", family="monospace", fontsize=8
@@ -146,10 +168,6 @@ def render_plan(
         fontsize=7,
         frameon=False,
     )
-
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
 
 
 def _segment_colours(points: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:

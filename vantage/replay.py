@@ -176,7 +176,9 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
 
     Returns the verification and the recomputed plan file bytes.
     """
+    from core.stages import EXECUTE, Blob
     from core.tasks import run_task
+    from services.dispatcher.dag import Done, after, first_tasks
 
     submit = _submit_of(records, job_id)
     recorded = _recorded_outputs(records, job_id)
@@ -192,10 +194,8 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
     base = {name: put(data) for name, data in job_request_blobs(submit).items()}
     result = Verification(job_id)
     plan: bytes | None = None
-    inputs = dict(base)
 
-    def check(task_id: str, outputs: dict[str, bytes]) -> None:
-        mine = {name: put(data) for name, data in outputs.items()}
+    def check(task_id: str, mine: dict[str, str]) -> None:
         theirs = recorded.get(task_id)
         if theirs is None:
             result.differences.append(f"{task_id}: no recorded result to compare")
@@ -208,26 +208,23 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
                 )
         result.checked.append(task_id)
 
-    out = run_task("sample", 0, inputs, blobs.__getitem__)
-    check(f"{job_id}:sample:0", out.blobs)
-    inputs["sample"] = put(out.blobs["sample"])
-    if "regions" in out.facts:  # the cover method: one shard per region
-        for shard in range(int(out.facts["regions"])):
-            cover = run_task("cover", shard, inputs, blobs.__getitem__)
-            check(f"{job_id}:cover:{shard}", cover.blobs)
-            inputs[f"region-{shard}"] = put(cover.blobs["region"])
-    else:
-        out = run_task("planar", 0, inputs, blobs.__getitem__)
-        check(f"{job_id}:planar:0", out.blobs)
-        inputs["planar"] = put(out.blobs["planar"])
-        for shard in range(int(out.facts["patches"])):
-            fov = run_task("fov", shard, inputs, blobs.__getitem__)
-            check(f"{job_id}:fov:{shard}", fov.blobs)
-            inputs[f"patch-{shard}"] = put(fov.blobs["patch"])
-            inputs[f"views-{shard}"] = put(fov.blobs["views"])
-    out = run_task("finish", 0, inputs, blobs.__getitem__)
-    check(f"{job_id}:finish:0", out.blobs)
-    plan = out.blobs["plan"]
+    pending = first_tasks(base)
+    done: dict[tuple[str, int], Done] = {}
+    while pending:  # the dispatcher's DAG, one task at a time, in the order it creates them
+        stage, shard, inputs = pending.pop(0)
+        if stage == EXECUTE.name:  # driving the cell is not replayed: its input is the plan
+            plan = blobs[inputs[Blob.PLAN]]
+            continue
+        out = run_task(stage, shard, inputs, blobs.__getitem__)
+        outputs = {name: put(data) for name, data in out.blobs.items()}
+        check(f"{job_id}:{stage}:{shard}", outputs)
+        done[(stage, shard)] = Done(outputs, out.facts)
+        step = after(stage, shard, inputs, outputs, out.facts, done)
+        pending.extend(step.tasks)
+        if step.result_sha is not None:
+            plan = blobs[step.result_sha]
+    if plan is None:
+        raise ValueError(f"replaying job {job_id} made no plan")
     _compare_plan_text(records, job_id, plan, result)
     return result, plan
 

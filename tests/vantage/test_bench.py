@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from common.camera import CameraModel
 from vantage.bench import bench_table2
 from vantage.cli import main
 
 
+@pytest.mark.slow
 def test_bench_prints_table_and_json_and_writes_file(tmp_path, capsys) -> None:
     out = tmp_path / "bench.json"
     assert main(["bench", "--parts", "cylinder,t_stiffener", "--json", str(out)]) == 0
@@ -31,6 +34,7 @@ def test_bench_prints_table_and_json_and_writes_file(tmp_path, capsys) -> None:
         )
 
 
+@pytest.mark.slow
 def test_table2_square_compares_bo_and_exponential_search() -> None:
     (row,) = bench_table2(CameraModel.preset("paper"), seed=0, shapes=("square",))
     assert row["shape"] == "square" and row["fov_mm2"] == 10.7
@@ -42,6 +46,7 @@ def test_table2_square_compares_bo_and_exponential_search() -> None:
         assert result["final_cv_percent"] == 0.0
 
 
+@pytest.mark.slow
 def test_bench_presegment_compares_side_by_side(tmp_path, capsys) -> None:
     out = tmp_path / "presegment.json"
     assert main(["bench", "--presegment", "--parts", "t_stiffener", "--json", str(out)]) == 0

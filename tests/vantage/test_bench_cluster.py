@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
+
 from common.models import PlanSettings
 from vantage.bench import CLUSTER_TARGETS, bench_cluster
+
+#: It starts a local cluster (router, dispatcher, workers) and plans on it: about 35 s.
+pytestmark = [pytest.mark.cluster, pytest.mark.slow]
 
 
 def test_cluster_bench_measures_one_segmenter_and_matches_in_process() -> None:

@@ -139,6 +139,7 @@ def test_reach_reports_reachable_viewpoints_and_cycle_time(tmp_path: Path, capsy
     assert "collisions checked" in text and "TSP order" in text and "% of the surface" in text
 
 
+@pytest.mark.slow
 def test_reach_flip_puts_the_rest_in_a_second_setup(tmp_path: Path, capsys) -> None:
     out = tmp_path / "p.json"
     assert main(["plan", "cylinder", "--quiet", "--out", str(out), *FAST]) == 0

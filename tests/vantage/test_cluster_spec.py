@@ -11,12 +11,12 @@ from vantage.cluster import GroupSpec, LocalCluster
 LOCAL = Path(__file__).parents[2] / "deploy" / "local.toml"
 
 
-def test_local_toml_gives_the_documented_group() -> None:
-    spec = GroupSpec.from_toml(LOCAL)
+def test_local_toml_gives_the_documented_group(tmp_path: Path) -> None:
+    spec = GroupSpec.from_toml(LOCAL, state=tmp_path)
     assert (spec.port, spec.namespace, spec.segmenters, spec.viewpoints) == (7447, "default", 2, 1)
     assert (spec.lease_ttl_s, spec.heartbeat_s, spec.max_attempts) == (30, 1, 3)
-    assert spec.data_dir == Path(".vantage/queue")
-    group = LocalCluster(GroupSpec.from_toml(LOCAL, segmenters=3, port=9000))
+    assert (spec.data_dir, spec.robot_dir) == (tmp_path / "queue", tmp_path / "robot")
+    group = LocalCluster(GroupSpec.from_toml(LOCAL, state=tmp_path, segmenters=3, port=9000))
     assert sorted(group.children) == [
         "dispatcher",
         "robot-0",
@@ -31,7 +31,7 @@ def test_local_toml_gives_the_documented_group() -> None:
     assert argv[argv.index("--heartbeat-s") + 1] == "1"
     bridge = group.children["robot-0"].argv
     assert bridge[bridge.index("--cell") + 1] == "cell-0"
-    assert bridge[bridge.index("--state-dir") + 1] == str(Path(".vantage/robot/cell-0"))
+    assert bridge[bridge.index("--state-dir") + 1] == str(tmp_path / "robot/cell-0")
     assert (spec.bridges, spec.speedup) == (1, 20.0)
 
 
@@ -39,7 +39,7 @@ def test_unknown_or_remote_keys_are_refused(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("segmenterz = 4\n")
     with pytest.raises(ValueError, match="unknown keys"):
-        GroupSpec.from_toml(bad)
+        GroupSpec.from_toml(bad, state=tmp_path)
     bad.write_text('router_endpoint = "tcp/router.invalid:7447"\n')
     with pytest.raises(ValueError, match=r"127\.0\.0\.1"):
-        GroupSpec.from_toml(bad)
+        GroupSpec.from_toml(bad, state=tmp_path)

@@ -28,6 +28,7 @@ def wing() -> tuple[PlanRun, InspectionMesh]:
     return plan_part(mesh, CameraModel.preset("paper"), settings), mesh
 
 
+@pytest.mark.slow
 def test_render_plan_writes_a_readable_png(
     wing: tuple[PlanRun, InspectionMesh], tmp_path: Path
 ) -> None:

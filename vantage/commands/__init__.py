@@ -1,0 +1,44 @@
+"""The commands of ``vantage`` beyond plan, bench and camera; imported only when one of them runs.
+
+`cluster`: router, dispatcher, worker, up, run; `jobs`: submit, status, result, cancel,
+dead-letters; `audit`: audit and replay; `reach`: a plan's reachability on the cell;
+`plan_output` writes a plan with its pictures, which `rebuild` reconstructs from the plan file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from common.wire import WireError
+from vantage.commands import audit, cluster, jobs, reach
+from vantage.commands.errors import CommandError
+
+__all__ = ["run"]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch a parsed command."""
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
+    )
+    handler = {
+        "router": cluster.router,
+        "dispatcher": cluster.dispatcher,
+        "worker": cluster.worker,
+        "up": cluster.up,
+        "run": cluster.run,
+        "submit": jobs.submit,
+        "status": jobs.status,
+        "result": jobs.result,
+        "cancel": jobs.cancel,
+        "dead-letters": jobs.dead_letters,
+        "audit": audit.audit,
+        "reach": reach.reach,
+        "replay": audit.replay,
+    }[args.command]
+    try:
+        return handler(args)
+    except WireError as exc:
+        raise CommandError(exc.reply.message) from exc

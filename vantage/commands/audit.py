@@ -1,0 +1,143 @@
+"""The audit and replay commands: a job's story across the services' MCAP files, a plan's
+Foxglove scene, recovery of an unfinished file, and re-running or republishing a recording."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from common.bus import open_bus
+from common.models import Plan
+from vantage.commands.errors import CommandError
+from vantage.commands.rebuild import rebuild_run
+from vantage.options import bus_config
+
+if TYPE_CHECKING:
+    from common.audit import AuditRecord
+    from vantage.replay import TimelineRow
+
+__all__ = ["audit", "replay"]
+
+
+def audit(args: argparse.Namespace) -> int:
+    """``vantage audit``: its ``timeline``, ``export-scene`` or ``recover`` subcommand."""
+    if args.audit_command == "export-scene":
+        return _export_scene(args)
+    if args.audit_command == "recover":
+        return _recover(args)
+    return _timeline(args)
+
+
+def _export_scene(args: argparse.Namespace) -> int:
+    """``vantage audit export-scene``: a plan's Foxglove scene."""
+    from core.scene import export_scene
+
+    plan = Plan.model_validate_json(args.plan.read_text())
+    run, mesh = rebuild_run(plan, args.part, args.units)
+    export_scene(run, mesh, args.out, job_id=args.job)
+    print(f"wrote {args.out}: open it in Foxglove (3D panel: /part, /segments, /frusta)")
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    """``vantage audit recover``: rewrite an unfinished MCAP file as a valid one."""
+    from common.audit import recover
+
+    out = args.out or args.file.with_suffix(".recovered.mcap")
+    count = recover(args.file, out)
+    print(f"wrote {out}: {count} messages recovered")
+    return 0
+
+
+def _timeline(args: argparse.Namespace) -> int:
+    """``vantage audit timeline``: a job's story across every service's audit file, or the jobs
+    the files hold."""
+    from vantage.replay import timeline, to_json
+
+    records = _load(args.files)
+    if args.job is None:
+        jobs = sorted(
+            {
+                r.payload["job_id"]
+                for r in records
+                if r.topic == "vantage.submit.reply" and "job_id" in r.payload
+            }
+        )
+        print("\n".join(jobs) if jobs else "no jobs in these files")
+        return 0
+    try:
+        rows = timeline(records, args.job)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    if args.json:
+        print(to_json(rows))
+    else:
+        _print_timeline(args.job, rows)
+    return 0
+
+
+def _print_timeline(job: str, rows: list[TimelineRow]) -> None:
+    """The timeline as a rich table, wide enough even when output is piped."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"job {job}: {len(rows)} events")
+    for col in ("t (s)", "service", "event", "stage", "shard", "worker", "detail"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            f"{r.time_s:.3f}",
+            r.service,
+            r.what,
+            r.stage or "",
+            "" if r.shard is None else str(r.shard),
+            r.worker or "",
+            r.detail,
+        )
+    console = Console()
+    (console if console.is_terminal else Console(width=160)).print(table)
+
+
+def replay(args: argparse.Namespace) -> int:
+    """``vantage replay``: republish a recording onto the bus, or re-run a recorded job and
+    check it (exit 1 when a result differs)."""
+    if args.republish:
+        return _republish(args)
+    from vantage.replay import verify
+
+    if args.job is None:
+        raise CommandError("replay --verify needs --job JOB (vantage audit timeline lists them)")
+    records = _load(args.files)
+    try:
+        result, _ = verify(records, args.job)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
+    for line in result.differences:
+        print(f"DIFFERS  {line}")
+    print(
+        f"job {args.job}: {len(result.checked)} recorded results re-run, "
+        f"{len(result.differences)} differences: " + ("VERIFIED" if result.ok else "FAILED")
+    )
+    return 0 if result.ok else 1
+
+
+def _republish(args: argparse.Namespace) -> int:
+    """``vantage replay --republish``: send the recorded requests again, with their timing."""
+    from vantage.replay import republish
+
+    records = _load(args.files)
+    with open_bus(bus_config(args)) as bus:
+        for line in republish(records, bus, rate=args.rate, job_id=args.job, events=args.events):
+            print(line)
+    return 0
+
+
+def _load(files: list[Path]) -> list[AuditRecord]:
+    """The audit records of ``files`` (MCAP files or folders)."""
+    from vantage.replay import load_records
+
+    try:
+        return load_records(files)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc

@@ -1,0 +1,179 @@
+"""The cluster commands: ``router``, ``dispatcher``, ``worker``, ``up`` and ``run``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from common.bus import DEFAULT_ENDPOINT, BusConfig
+from common.models import Plan
+from common.wire import ResultReply
+from vantage.commands.jobs import submit_and_wait, write_execution
+from vantage.commands.plan_output import write_plan
+from vantage.options import bus_config
+
+if TYPE_CHECKING:
+    from vantage.cluster import GroupSpec
+
+__all__ = ["dispatcher", "router", "run", "up", "worker"]
+
+
+def router(args: argparse.Namespace) -> int:
+    """``vantage router``: a zenoh router until Ctrl-C."""
+    from vantage.cluster import run_router
+
+    listen = tuple(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]))
+    return run_router(listen, config_file=args.zenoh_config)
+
+
+def dispatcher(args: argparse.Namespace) -> int:
+    """``vantage dispatcher``: the job queue until Ctrl-C."""
+    from services.dispatcher.retry import RetryPolicy
+    from services.dispatcher.service import DispatcherConfig, main
+
+    return main(
+        DispatcherConfig(
+            bus=bus_config(args),
+            data_dir=args.data_dir,
+            lease_ttl_s=args.lease_ttl_s,
+            policy=RetryPolicy(max_attempts=args.max_attempts),
+            audit_dir=args.audit_dir,
+        )
+    )
+
+
+def worker(args: argparse.Namespace) -> int:
+    """``vantage worker KIND``: a stage worker (or a robot bridge) until Ctrl-C."""
+    from common.worker import WorkerConfig, default_worker_id
+
+    if args.kind == "segmenter":
+        from services.segmenter.worker import STAGES, main
+    elif args.kind == "viewpoint":
+        from services.viewpoint.worker import STAGES, main
+    else:
+        from services.robot_bridge.worker import STAGES
+    config = WorkerConfig(
+        bus=bus_config(args),
+        kind=args.kind,
+        stages=STAGES,
+        worker_id=args.worker_id or default_worker_id(args.kind),
+        task_delay_ms=args.task_delay_ms,
+        heartbeat_s=args.heartbeat_s,
+        audit_dir=args.audit_dir,
+    )
+    if args.kind == "robot_bridge":
+        from services.robot_bridge.worker import BridgeConfig
+        from services.robot_bridge.worker import main as bridge_main
+
+        return bridge_main(
+            BridgeConfig(config, cell=args.cell, state_dir=args.state_dir, speedup=args.speedup)
+        )
+    return main(config)
+
+
+def _group_spec(
+    args: argparse.Namespace,
+    *,
+    port: int | None,
+    data_dir: Path | None,
+    robot_dir: Path | None = None,
+) -> GroupSpec:
+    """The group to start: the --config file (if any), then the command-line options."""
+    from vantage.cluster import GroupSpec
+
+    overrides = {
+        "port": port,
+        "namespace": args.namespace,
+        "data_dir": data_dir,
+        "segmenters": args.segmenters,
+        "audit_dir": args.audit_dir,
+        "robot_dir": robot_dir,
+        "speedup": args.speedup,
+    }
+    state: Path = args.state_home
+    if args.config is not None:
+        return GroupSpec.from_toml(args.config, state=state, **overrides)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return GroupSpec(**{"data_dir": state / "queue", "robot_dir": state / "robot", **given})
+
+
+def up(args: argparse.Namespace) -> int:
+    """``vantage up``: router, dispatcher and workers on loopback until Ctrl-C."""
+    from common.signals import wait_for_shutdown
+    from vantage.cluster import LocalCluster
+
+    spec = _group_spec(args, port=args.port, data_dir=args.data_dir, robot_dir=args.robot_dir)
+    with LocalCluster(spec):
+        print(
+            f"cluster up on {spec.endpoint}, namespace {spec.namespace}, "
+            f"{spec.segmenters} segmenters; Ctrl-C stops it",
+            file=sys.stderr,
+        )
+        wait_for_shutdown()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """``vantage run``: plan a part on a local cluster started for it, and stop the cluster."""
+    from vantage.cluster import LocalCluster, free_port
+
+    with contextlib.ExitStack() as stack:
+
+        def scratch(prefix: str) -> Path:
+            return Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=prefix)))
+
+        data_dir = args.data_dir or scratch("vantage-queue-")
+        robot_dir = args.robot_dir or scratch("vantage-robot-")
+        spec = _group_spec(
+            args, port=args.port or free_port(), data_dir=data_dir, robot_dir=robot_dir
+        )
+        stack.enter_context(LocalCluster(spec))
+        bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
+        result = submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
+        captures = []
+        if result.execution_json is not None:
+            if args.images is not None:
+                _copy_images(robot_dir, result.job_id, args.images)
+            captures = _scene_captures(result, robot_dir)
+    write_plan(
+        result.plan_json,
+        args.out,
+        plot=args.plot,
+        scene=args.scene,
+        part=args.part,
+        units=args.units,
+        captures=captures,
+    )
+    write_execution(result.execution_json, args)
+    return 0
+
+
+def _scene_captures(result: ResultReply, robot_dir: Path) -> list[Any]:
+    """The executed job's captures for its Foxglove scene: pose, time and image of each step."""
+    from common.execution import ExecutionReport
+    from core.scene import SceneCapture
+
+    assert result.execution_json is not None
+    report = ExecutionReport.model_validate_json(result.execution_json)
+    views = {v.id: v for v in Plan.model_validate_json(result.plan_json).viewpoints}
+    captures = []
+    for step in report.steps:
+        found = sorted(robot_dir.glob(f"cell-*/images/{result.job_id}/{step.image}"))
+        if found:
+            v = views[step.viewpoint_id]
+            captures.append(
+                SceneCapture(step.time_ns, v.position, v.direction, v.up, found[0].read_bytes())
+            )
+    return captures
+
+
+def _copy_images(robot_dir: Path, job_id: str, target: Path) -> None:
+    """Copy a job's captured images out of the bridges' state directories."""
+    target.mkdir(parents=True, exist_ok=True)
+    for png in sorted(robot_dir.glob(f"cell-*/images/{job_id}/*.png")):
+        shutil.copy2(png, target / png.name)

@@ -1,0 +1,197 @@
+"""The job commands on a running cluster: ``submit``, ``status``, ``result``, ``cancel`` and
+``dead-letters``, and the execution report a job that drove the cell writes."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from common.bus import BusConfig, open_bus
+from common.wire import Event, ResultReply
+from vantage.commands.plan_output import write_plan
+from vantage.options import bus_config, execute_settings, plan_settings
+
+__all__ = [
+    "cancel",
+    "dead_letters",
+    "result",
+    "status",
+    "submit",
+    "submit_and_wait",
+    "write_execution",
+]
+
+
+def submit(args: argparse.Namespace) -> int:
+    """``vantage submit``: submit a part; with ``--wait`` follow it and write its plan."""
+    if args.wait:
+        done = submit_and_wait(args, bus_config(args), key=args.idempotency_key)
+        write_plan(done.plan_json, args.out)
+        write_execution(done.execution_json, args)
+        return 0
+    from common.camera import load_camera
+    from core.parts import part_source
+    from vantage.client import Client
+
+    with open_bus(bus_config(args)) as bus:
+        reply = Client(bus).submit(
+            part_source(args.part, args.units),
+            load_camera(args.camera),
+            plan_settings(args),
+            repair=args.repair,
+            idempotency_key=args.idempotency_key,
+            execute=execute_settings(args),
+        )
+    print(reply.job_id + (" (existing job for this idempotency key)" if reply.duplicate else ""))
+    return 0
+
+
+def submit_and_wait(
+    args: argparse.Namespace,
+    config: BusConfig,
+    key: str | None,
+    audit_dir: Path | None = None,
+) -> ResultReply:
+    """Submit the part the arguments name on the bus of ``config``, follow its progress, and
+    return its results; with ``audit_dir``, record this client's bus traffic there."""
+    from common.audit import AuditRecorder
+    from common.camera import load_camera
+    from core.parts import part_source
+    from vantage.client import Client
+
+    source = part_source(args.part, args.units)
+    camera = load_camera(args.camera)
+    recorder = AuditRecorder(audit_dir, "client") if audit_dir else None
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.callback(recorder.close)
+        bus = stack.enter_context(open_bus(config, recorder))
+        client = Client(bus)
+        job = client.submit(
+            source,
+            camera,
+            plan_settings(args),
+            repair=args.repair,
+            idempotency_key=key,
+            execute=execute_settings(args),
+        ).job_id
+        print(f"job {job}", file=sys.stderr)
+        with _event_progress(source.name, enabled=not args.quiet) as on_event:
+            client.wait(job, on_event=on_event)
+        return client.results(job)
+
+
+@contextlib.contextmanager
+def _event_progress(label: str, *, enabled: bool) -> Iterator[Callable[[Event], None]]:
+    """A rich progress display driven by job events: one bar per stage, by shard."""
+    if not enabled:
+        yield lambda event: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn
+
+    with Progress(
+        TextColumn(f"[bold]{label}[/] {{task.description:>8}}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        console=Console(stderr=True),
+    ) as bar:
+        tasks: dict[str, TaskID] = {}
+
+        def on_event(event: Event) -> None:
+            if event.stage is None or event.total is None:
+                return
+            # the bridge counts captured viewpoints within its one execute task
+            label = "capture" if event.kind == "progress" else event.stage
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=event.total)
+            bar.update(tasks[label], completed=event.done or 0, total=event.total)
+
+        yield on_event
+
+
+def write_execution(execution_json: str | None, args: argparse.Namespace) -> None:
+    """Write the execution report and print what it says."""
+    if execution_json is None:
+        return
+    from common.execution import ExecutionReport
+
+    report = ExecutionReport.model_validate_json(execution_json)
+    path = args.execution or args.out.with_name("execution.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(execution_json)
+    print(
+        f"executed {len(report.steps)} viewpoints ({report.settings.order} order): "
+        f"cycle time {report.cycle_time_paper_s:.1f} s in the plan's order, "
+        f"{report.cycle_time_tsp_s:.1f} s in the shortest tour; "
+        f"the images show {100 * report.executed_coverage:.2f} % of the part in focus and "
+        f"{100 * report.planned_captured:.2f} % of what the plan covers "
+        f"(plan: {100 * report.planned_coverage:.2f} %)"
+    )
+    if report.unreachable:
+        share = sum(u.surface_share for u in report.unreachable)
+        print(
+            f"{len(report.unreachable)} viewpoints not taken ({100 * share:.2f} % of the "
+            "surface), each with its reason in the report; the first:"
+        )
+    for u in report.unreachable[:5]:
+        print(f"  viewpoint {u.viewpoint_id} ({100 * u.surface_share:.2f} %): {u.reason}")
+    if report.blocked_moves:
+        print(
+            f"warning: {len(report.blocked_moves)} straight joint moves between stops collide "
+            "in the check and were driven anyway (--path-check refuse leaves their stops out; "
+            "a real cell needs a motion planner for them), e.g. "
+            + ", ".join(f"step {m.step}: {m.pair}" for m in report.blocked_moves[:3])
+        )
+    print(f"execution report: {path}")
+
+
+def status(args: argparse.Namespace) -> int:
+    """``vantage status``: a job's state; exit 1 when it failed."""
+    from vantage.client import Client
+
+    with open_bus(bus_config(args)) as bus:
+        job = Client(bus).status(args.job_id)
+    print(job.model_dump_json(indent=2))
+    return 0 if job.state != "failed" else 1
+
+
+def result(args: argparse.Namespace) -> int:
+    """``vantage result``: write a done job's plan (and its execution report)."""
+    from vantage.client import Client
+
+    with open_bus(bus_config(args)) as bus:
+        reply = Client(bus).results(args.job_id)
+    write_plan(reply.plan_json, args.out)
+    args.execution = None
+    write_execution(reply.execution_json, args)
+    return 0
+
+
+def cancel(args: argparse.Namespace) -> int:
+    """``vantage cancel``: cancel a job."""
+    from vantage.client import Client
+
+    with open_bus(bus_config(args)) as bus:
+        Client(bus).cancel(args.job_id)
+    print(f"cancelled {args.job_id}")
+    return 0
+
+
+def dead_letters(args: argparse.Namespace) -> int:
+    """``vantage dead-letters``: the tasks that failed every attempt; redrive one."""
+    from vantage.client import Client
+
+    with open_bus(bus_config(args)) as bus:
+        client = Client(bus)
+        if args.redrive:
+            client.redrive(args.redrive)
+            print(f"redriven {args.redrive}")
+            return 0
+        dead = client.dead_letters().dead
+    print(json.dumps([d.model_dump() for d in dead], indent=2))
+    return 0
