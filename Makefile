@@ -6,7 +6,7 @@
 UV := $(shell command -v uv 2>/dev/null || echo .tools/bin/uv)
 OUT ?= out
 
-.PHONY: setup demo test bench lint clean
+.PHONY: setup demo test test-fast bench lint clean
 
 .tools/bin/uv:
 	python3 -m venv .tools
@@ -24,15 +24,23 @@ demo: setup
 		--audit-dir $(OUT)/audit --scene $(OUT)/scene.mcap \
 		--execute --order tsp --images $(OUT)/images --execution $(OUT)/execution.json
 
+# Everything, serially: the unit tests, the real clusters (marker `cluster`) and the slow ones.
 test: setup
 	$(UV) run pytest -q
+
+# While you work: the pure library and common/, without the slow and the cluster tests.
+test-fast: setup
+	$(UV) run pytest -q -m "not slow and not cluster" tests/core tests/common
 
 bench: setup
 	$(UV) run vantage bench --table2 --json $(OUT)/bench.json
 
+# The linters, the type checker (its files are in pyproject) and the layer contracts.
 lint: setup
 	$(UV) run ruff check .
 	$(UV) run ruff format --check .
+	$(UV) run mypy
+	$(UV) run lint-imports
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache .ruff_cache .mypy_cache .import_linter_cache

@@ -73,14 +73,12 @@ def test_local_toml() -> None:
     assert local == {
         "router_endpoint": "tcp/127.0.0.1:7447",
         "namespace": "default",
-        "data_dir": ".vantage/queue",
         "segmenters": 2,
         "viewpoint": 1,
         "lease_ttl_s": 30,
         "heartbeat_s": 1,
         "max_attempts": 3,
         "robot_bridge": 1,
-        "robot_dir": ".vantage/robot",
         "speedup": 20,
     }
     assert local["heartbeat_s"] < local["lease_ttl_s"]

@@ -95,6 +95,7 @@ def start_cluster(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
     def start(**spec: object) -> Harness:
         spec.setdefault("bridges", 0)  # a robot bridge only where a test executes plans
         port = free_port()
+        spec.setdefault("robot_dir", tmp_path / f"robot-{port}")
         cluster = LocalCluster(
             GroupSpec(
                 port=port,
