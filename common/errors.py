@@ -16,7 +16,7 @@ Tree (errors defined next to what raises them name their module)::
     ├── NoReplyError               common.bus: no reply in time; retryable
     ├── CutError                   common.audit: an audit file ends inside a record
     ├── JobFailedError             vantage.client: a job ended failed or cancelled
-    └── CommandError               vantage.commands: a cluster command cannot do what was asked
+    └── CommandError               vantage.commands.errors: a command cannot do what was asked
 
 Each error keeps its facts as fields and builds its message from them, so handlers and audit
 logs can read them without parsing text. ``retryable`` tells a job queue whether trying the

@@ -15,6 +15,7 @@ import numpy as np
 
 from common.camera import CameraModel
 from common.models import PlanSettings
+from core.stages import pipeline
 from vantage.bench.timeline import EventLog, timeline
 
 __all__ = [
@@ -26,6 +27,9 @@ __all__ = [
     "wait_serving",
     "warm_up_cluster",
 ]
+
+#: The stages a warm segmenter has served: the paper method's segmenter stages.
+_SEGMENTER_STAGES = {spec.name for spec in pipeline("paper") if spec.role == "segmenter"}
 
 #: The small part of the warm-up and throughput jobs.
 _WARM_UP_PART = "cylinder"
@@ -136,7 +140,7 @@ def warm_up_cluster(
                 if e.kind == "completed" and e.worker_id:
                     # "<name>.<pid>": the group's name of the worker
                     ran.setdefault(e.worker_id.rsplit(".", 1)[0], set()).add(e.stage)
-        if all({"sample", "planar", "fov"} <= ran.get(w, set()) for w in wanted):
+        if all(ran.get(w, set()) >= _SEGMENTER_STAGES for w in wanted):
             break
     first = timeline(log.of(jobs[0]), segmenters)
     return {
@@ -146,9 +150,7 @@ def warm_up_cluster(
         "first_job_stage_spans_s": {s: v["span_s"] for s, v in first["stages"].items()},
         "first_job_gaps_ms": first["gaps_ms"],
         "stages_by_worker": {w: sorted(s) for w, s in sorted(ran.items())},
-        "every_segmenter_warm": all(
-            {"sample", "planar", "fov"} <= ran.get(w, set()) for w in wanted
-        ),
+        "every_segmenter_warm": all(ran.get(w, set()) >= _SEGMENTER_STAGES for w in wanted),
     }
 
 

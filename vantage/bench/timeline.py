@@ -9,10 +9,12 @@ import threading
 import time
 from typing import Any
 
+from core.stages import pipeline
+
 __all__ = ["JOB_STAGES", "EventLog", "missed", "timeline"]
 
-#: The stages of a planning job, in order.
-JOB_STAGES = ("sample", "planar", "fov", "finish")
+#: The stages of a benchmarked planning job (the paper method), in order.
+JOB_STAGES = tuple(spec.name for spec in pipeline("paper"))
 
 _TERMINAL = ("job_done", "job_failed", "job_cancelled")
 
