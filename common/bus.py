@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,7 +21,17 @@ from common.wire import ErrorReply, Message, WireError
 if TYPE_CHECKING:
     from common.audit import AuditRecorder
 
-__all__ = ["DEFAULT_ENDPOINT", "Bus", "BusConfig", "Keys", "NoReplyError", "open_bus", "reply"]
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "Bus",
+    "BusConfig",
+    "BusError",
+    "Keys",
+    "NoReplyError",
+    "NoRouterError",
+    "open_bus",
+    "reply",
+]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -31,6 +42,40 @@ class NoReplyError(VantageError):
     """Raised when a request gets no reply in time (the service is down or unreachable)."""
 
     retryable = True
+
+    def __init__(self, key: str, timeout_s: float) -> None:
+        self.key = key
+        self.timeout_s = timeout_s
+        super().__init__(f"no reply on {key} within {timeout_s:.1f} s: is the service running?")
+
+
+class BusError(VantageError):
+    """Raised when a session cannot be opened: a malformed endpoint or zenoh config file."""
+
+    def __init__(self, what: str, detail: str) -> None:
+        self.what = what
+        self.detail = detail
+        super().__init__(f"{what}: {detail}")
+
+
+class NoRouterError(VantageError):
+    """Raised when a client session reaches none of the routers it is to connect to."""
+
+    retryable = True
+
+    def __init__(self, endpoints: tuple[str, ...], detail: str) -> None:
+        self.endpoints = endpoints
+        self.detail = detail  # zenoh's words
+        where = ", ".join(endpoints) or "the endpoints of the zenoh config"
+        super().__init__(f"no Vantage router at {where}")
+
+
+def _zenoh_detail(exc: Exception) -> str:
+    """A zenoh error's own words, without the Rust source location or the JSON5 wrapper."""
+    text = str(exc)
+    quoted = re.search(r'msg: "(.*?)"', text)
+    text = quoted.group(1) if quoted else text
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip()
 
 
 @dataclass(frozen=True)
@@ -48,7 +93,21 @@ class BusConfig:
         """The zenoh.Config: explicit endpoints, multicast scouting off, gossip on."""
         import zenoh
 
-        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        conf = zenoh.Config()
+        if self.config_file:
+            try:
+                conf = zenoh.Config.from_file(str(self.config_file))
+            except zenoh.ZError as exc:
+                raise BusError(f"zenoh config {self.config_file}", _zenoh_detail(exc)) from None
+        try:
+            self._endpoints(conf)
+        except zenoh.ZError as exc:
+            endpoints = ", ".join((*self.connect, *self.listen))
+            raise BusError(f"endpoint {endpoints}", _zenoh_detail(exc)) from None
+        return conf
+
+    def _endpoints(self, conf: Any) -> None:
+        """Set mode, scouting and endpoints on a zenoh.Config."""
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "true")
@@ -56,7 +115,6 @@ class BusConfig:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        return conf
 
 
 class Keys:
@@ -105,7 +163,13 @@ class Bus:
         self.config = config
         self.recorder = recorder
         self.keys = Keys(config.namespace)
-        self._session = zenoh.open(config.zenoh_config())
+        zenoh_config = config.zenoh_config()
+        try:
+            self._session = zenoh.open(zenoh_config)
+        except zenoh.ZError as exc:
+            if config.mode == "client":
+                raise NoRouterError(config.connect, _zenoh_detail(exc)) from None
+            raise BusError(f"{config.mode} session", _zenoh_detail(exc)) from None
         self._declared: list[Any] = []
         self._closed = False
 
@@ -145,9 +209,7 @@ class Bus:
                 assert error is not None  # a reply holds either a sample or an error
                 raise WireError(ErrorReply(error="internal", message=error.payload.to_string()))
             if time.monotonic() + 0.1 >= deadline:
-                raise NoReplyError(
-                    f"no reply on {key} within {timeout_s:.1f} s: is the service running?"
-                )
+                raise NoReplyError(key, timeout_s)
             time.sleep(0.1)
 
     def request(

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -24,8 +24,8 @@ class CameraModel(BaseModel):
     """A camera with a fixed-focus lens, described as a datasheet does.
 
     Give the depth of field either directly (``dof_mm``) or through the aperture
-    (``f_number``) and the acceptable circle of confusion (``coc_mm``); the latter uses the
-    close-up thin-lens approximation DOF = 2·N·c·(1 + m)/m².
+    (``f_number``) and the acceptable circle of confusion (``coc_mm``), not both; the latter uses
+    the close-up thin-lens approximation DOF = 2·N·c·(1 + m)/m².
 
     Examples
     --------
@@ -60,6 +60,11 @@ class CameraModel(BaseModel):
     def _check(self) -> CameraModel:
         if self.dof_mm is None and (self.f_number is None or self.coc_mm is None):
             raise ValueError("depth of field unknown: give dof_mm, or both f_number and coc_mm")
+        if self.dof_mm is not None and self.f_number is not None:
+            raise ValueError(
+                f"both dof_mm ({self.dof_mm:g}) and f_number ({self.f_number:g}) given: the "
+                f"depth of field is either dof_mm or f_number with coc_mm; remove one"
+            )
         if self.roi_width_px > self.sensor_width_px or self.roi_height_px > self.sensor_height_px:
             raise ValueError(
                 f"ROI {self.roi_width_px}x{self.roi_height_px} px exceeds the sensor "
@@ -171,6 +176,10 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
+#: Suffixes of camera files: a name with one of them is a file, never a preset.
+_FILE_SUFFIXES = {".json", ".yaml", ".yml"}
+
+
 def load_camera(spec: str | Path) -> CameraModel:
     """Return the camera named by a preset name or described in a JSON/YAML file."""
     text_spec = str(spec)
@@ -178,6 +187,10 @@ def load_camera(spec: str | Path) -> CameraModel:
         return CameraModel.preset(text_spec)
     path = Path(spec)
     if not path.is_file():
+        if path.suffix.lower() in _FILE_SUFFIXES or len(path.parts) > 1 or path.exists():
+            presets = ", ".join(sorted(PRESETS))
+            what = "is not a file" if path.exists() else "no such camera file"
+            raise CameraError(f"{path}: {what}: check the path, or use a preset ({presets})")
         return CameraModel.preset(text_spec)  # raises with the list of presets
     import yaml
 
@@ -190,7 +203,13 @@ def load_camera(spec: str | Path) -> CameraModel:
     try:
         return CameraModel.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(map(str, e['loc'])) or 'camera'}: {e['msg']}" for e in exc.errors()
-        )
+        problems = "; ".join(_problem(e) for e in exc.errors(include_url=False))
         raise CameraError(f"{path}: invalid camera: {problems}") from exc
+
+
+def _problem(error: Any) -> str:
+    """One pydantic error of a camera file: the field and what is wrong with it, or for a check
+    across fields just its message."""
+    message = str(error["msg"]).removeprefix("Value error, ")
+    where = ".".join(map(str, error["loc"]))
+    return f"{where}: {message}" if where else message

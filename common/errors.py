@@ -14,9 +14,13 @@ Tree (errors defined next to what raises them name their module)::
     │   └── ExecutionInterruptedError  the bridge is shutting down; resumable
     ├── WireError                  common.wire: a refused request or a malformed message; retryable
     ├── NoReplyError               common.bus: no reply in time; retryable
+    ├── NoRouterError              common.bus: no router to connect to; retryable
+    ├── BusError                   common.bus: a malformed endpoint or zenoh config
+    ├── StoreError                 services.dispatcher.store: the queue's database cannot be opened
     ├── CutError                   common.audit: an audit file ends inside a record
     ├── JobFailedError             vantage.client: a job ended failed or cancelled
     └── CommandError               vantage.commands.errors: a command cannot do what was asked
+                                   (the boundary there renders every error as one line)
 
 Each error keeps its facts as fields and builds its message from them, so handlers and audit
 logs can read them without parsing text. ``retryable`` tells a job queue whether trying the

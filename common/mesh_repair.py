@@ -330,7 +330,7 @@ def _check_size(vertices: NDArray[np.float64], scale: float, units: str, label: 
         if unit != units and low <= candidate <= high:
             raise UnitsError(
                 f"{problem}; with units={unit!r} it would be {_length(candidate)}: "
-                f"pass --units {unit} (units={unit!r})"
+                f"pass --units {unit}"
             )
     raise UnitsError(
         f"{problem}, and no unit of {', '.join(LENGTH_UNITS)} makes it plausible; check the file"

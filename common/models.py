@@ -68,7 +68,8 @@ class PlanSettings(_Extended):
         "cover_region_mm2",
     )
 
-    seed: int = 0
+    #: Seed of every random choice; numpy's generators take non-negative seeds only.
+    seed: Annotated[int, Field(ge=0)] = 0
     #: Stage-2 search for K: exponential, Bayesian optimisation, or chosen per patch.
     search: SearchMethod = "auto"
     #: Points of the planning sample per FOV circle (sets the sampling density).

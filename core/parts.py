@@ -7,7 +7,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import MeshError, MeshLoadError
+from common.errors import MeshError, MeshLoadError, UnitsError
 from common.mesh import InspectionMesh, load_mesh
 
 __all__ = [
@@ -93,12 +93,20 @@ def resolve(part: str, units: str | None) -> tuple[PartSpec, bool]:
         return (PartSpec(spec.name, spec.path, units) if units else spec), False
     if part in GENERATED:
         return PartSpec(part, Path(part), "m"), True
-    known = ", ".join([*bundled, *GENERATED])
-    raise MeshLoadError(
-        path,
-        "missing",
+    raise MeshLoadError(path, "missing", *_unknown_part(part, [*bundled, *GENERATED]))
+
+
+def _unknown_part(part: str, known: list[str]) -> tuple[str, str]:
+    """What is wrong with a part name that is neither a file nor a known part, and the fix:
+    the nearest known name if one is close, and all of them."""
+    import difflib
+
+    close = difflib.get_close_matches(part, known, n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    names = ", ".join(known)
+    return (
         f"no such file or bundled part {part!r}",
-        f"give a mesh file path with --units, or one of: {known}",
+        f"{hint}give a mesh file path with --units, or one of: {names}",
     )
 
 
@@ -159,3 +167,5 @@ def load_source(source: PartSource, *, repair: bool = False) -> InspectionMesh:
         except MeshError as exc:  # name the user's file, not the temporary copy
             detail = exc.detail.replace(str(path), source.file_name)
             raise type(exc)(source.file_name, exc.problem, detail, exc.fix) from None
+        except UnitsError as exc:
+            raise UnitsError(str(exc).replace(str(path), source.file_name)) from None

@@ -15,19 +15,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from common.bus import DEFAULT_ENDPOINT
-from common.errors import VantageError
 from common.paths import state_home
+from common.version import __version__
 from common.worker import WorkerConfig
 from services.dispatcher.retry import RetryPolicy
 from services.dispatcher.service import DispatcherConfig
 from services.robot_bridge.worker import BridgeConfig
 from vantage.cluster import GroupSpec
 from vantage.options import (
+    add_bench_options,
     add_bus_options,
     add_execute_options,
     add_field_option,
     add_part_argument,
-    add_plan_option,
     add_plan_options,
     add_units_option,
     default_of,
@@ -43,6 +43,10 @@ if TYPE_CHECKING:
 #: Where the commands that plan write the plan unless ``--out`` says otherwise.
 _PLAN_OUT = Path("plan.json")
 
+_AUDIT_HELP = "record every message sent or received on the bus to MCAP files here (default: none)"
+_JOB_HELP = "the job id, as submit printed it (vantage audit timeline lists recorded ones)"
+_AUDIT_FILES_HELP = "MCAP audit files, or folders of them (e.g. out/audit)"
+
 
 def _parser(state: Path) -> argparse.ArgumentParser:
     """The command line; ``state`` is the per-user state directory the defaults live in."""
@@ -50,6 +54,9 @@ def _parser(state: Path) -> argparse.ArgumentParser:
         prog="vantage", description="Plan robotic visual inspection of precision parts."
     )
     parser.set_defaults(state_home=state)
+    parser.add_argument(
+        "--version", action="version", version=f"vantage {__version__}", help="print the version"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan the viewpoints that image a part completely")
     add_part_argument(plan)
@@ -60,6 +67,7 @@ def _parser(state: Path) -> argparse.ArgumentParser:
     camera.add_argument(
         "camera", nargs="?", default="paper", help="preset or .json/.yaml file (default: paper)"
     )
+    camera.add_argument("--json", action="store_true", help="print JSON (mm, µm) instead of text")
     _add_cluster_commands(sub, state)
     return parser
 
@@ -67,87 +75,24 @@ def _parser(state: Path) -> argparse.ArgumentParser:
 def _add_plan_outputs(parser: argparse.ArgumentParser) -> None:
     """What ``plan`` and ``run`` write: the plan, its picture and scene; and their progress."""
     parser.add_argument(
-        "--out", type=Path, default=_PLAN_OUT, help=f"plan JSON to write (default: {_PLAN_OUT})"
+        "--out",
+        type=Path,
+        default=_PLAN_OUT,
+        help=f"plan JSON to write; its timings go beside it (default: {_PLAN_OUT})",
     )
-    parser.add_argument("--plot", type=Path, help="PNG picture of the plan to write")
-    parser.add_argument("--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write")
+    parser.add_argument(
+        "--plot", type=Path, help="PNG picture of the plan to write (default: none)"
+    )
+    parser.add_argument(
+        "--scene", type=Path, help="Foxglove scene (MCAP) of the plan to write (default: none)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress display")
 
 
 def _add_bench(sub: _Subparsers) -> None:
     """``vantage bench``: which parts, which benchmark, and the settings they are planned with."""
     bench = sub.add_parser("bench", help="benchmark the planner on a set of parts")
-    bench.add_argument(
-        "--manifest", type=Path, help="parts manifest (default: the bundled paper parts)"
-    )
-    bench.add_argument("--parts", help="comma-separated part names to run (default: all)")
-    bench.add_argument("--json", type=Path, dest="json_out", help="also write the results here")
-    bench.add_argument(
-        "--table2",
-        action="store_true",
-        help="rebuild the paper's Table 2 (BO vs exponential search)",
-    )
-    bench.add_argument(
-        "--large",
-        action="store_true",
-        help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
-    )
-    bench.add_argument(
-        "--generated",
-        action="store_true",
-        help="plan the generated parts the planner was not tuned on (twisted blade, bracket "
-        "with holes, channel, torus, blind-hole block) instead of the paper's",
-    )
-    add_plan_option(bench, "--seed")
-    bench.add_argument(
-        "--presegment",
-        action="store_true",
-        help="plan every part without and with region-growing pre-segmentation, side by side",
-    )
-    add_plan_option(bench, "--planar-restarts")
-    bench.add_argument(
-        "--methods",
-        help="compare planning methods side by side, e.g. paper,cover (default: paper only)",
-    )
-    bench.add_argument(
-        "--footprints",
-        help="with --methods: footprints to compare, e.g. circle,square (default: circle)",
-    )
-    _add_bench_cluster_options(bench)
-
-
-def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
-    """``vantage bench --cluster``: the local cluster benchmark and what it runs."""
-    bench.add_argument(
-        "--cluster",
-        action="store_true",
-        help="benchmark a local cluster instead: plan time per segmenter count, queue "
-        "overhead, small-job throughput, plan equal to the in-process one",
-    )
-    bench.add_argument(
-        "--segmenters",
-        default="1,2",
-        help="with --cluster: comma-separated segmenter counts to run (default: 1,2)",
-    )
-    bench.add_argument(
-        "--part",
-        default="hollow_cylinder",
-        help="with --cluster: the part to time (default: hollow_cylinder)",
-    )
-    bench.add_argument(
-        "--tiny-jobs",
-        type=int,
-        default=10,
-        help="with --cluster: small jobs submitted at once for throughput (default: 10)",
-    )
-    bench.add_argument(
-        "--log-dir", type=Path, help="with --cluster: keep each cluster process's log here"
-    )
-    bench.add_argument(
-        "--audit",
-        action="store_true",
-        help="with --cluster: every process records to MCAP (compare with and without)",
-    )
+    add_bench_options(bench)
 
 
 def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
@@ -157,10 +102,12 @@ def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
         "--listen",
         action="append",
         default=None,
-        help=f"endpoint to listen on (default: {DEFAULT_ENDPOINT}, or the "
-        "endpoints of --zenoh-config when given)",
+        help=f"endpoint to listen on, tcp/HOST:PORT, repeatable (default: {DEFAULT_ENDPOINT}, "
+        "or the endpoints of --zenoh-config when given)",
     )
-    router.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 router config file")
+    router.add_argument(
+        "--zenoh-config", type=Path, help="zenoh JSON5 router config file (default: none)"
+    )
     _add_dispatcher(sub, state)
     _add_worker(sub, state)
     up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
@@ -200,29 +147,34 @@ def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
         "max_attempts",
         "attempts before a task is dead-lettered, the first run included (default: {default})",
     )
-    disp.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
+    disp.add_argument("--audit-dir", type=Path, help=_AUDIT_HELP)
 
 
 def _add_worker(sub: _Subparsers, state: Path) -> None:
     """``vantage worker``: a stage worker (`WorkerConfig`) or a robot bridge (`BridgeConfig`)."""
     worker = sub.add_parser("worker", help="run a stage worker")
-    worker.add_argument("kind", choices=["segmenter", "viewpoint", "robot_bridge"])
+    worker.add_argument(
+        "kind",
+        choices=["segmenter", "viewpoint", "robot_bridge"],
+        help="segmenter: the sample, planar, fov and cover tasks; viewpoint: finish; "
+        "robot_bridge: execute, on a simulated cell",
+    )
     add_bus_options(worker)
-    worker.add_argument("--audit-dir", type=Path, help="record every exchange to MCAP here")
+    worker.add_argument("--audit-dir", type=Path, help=_AUDIT_HELP)
     worker.add_argument("--worker-id", help="name (default: <kind>-<host>); the pid is appended")
     add_field_option(
         worker,
         "--heartbeat-s",
         WorkerConfig,
         "heartbeat_s",
-        "longest interval between heartbeats, capped at TTL/4 (default: {default})",
+        "longest interval between heartbeats, in seconds, capped at TTL/4 (default: {default})",
     )
     add_field_option(
         worker,
         "--task-delay-ms",
         WorkerConfig,
         "task_delay_ms",
-        "drills only: add this delay to every task (default: {default})",
+        "drills only: add this delay, in ms, to every task (default: {default})",
     )
     bridge = worker.add_argument_group("robot_bridge")
     add_field_option(
@@ -259,7 +211,11 @@ def _add_run(sub: _Subparsers) -> None:
     _add_group_options(run)
     _add_plan_outputs(run)
     add_execute_options(run)
-    run.add_argument("--images", type=Path, help="with --execute: copy the captured images here")
+    run.add_argument(
+        "--images",
+        type=Path,
+        help="with --execute: copy the captured images here (default: not copied)",
+    )
 
 
 def _add_submit(sub: _Subparsers) -> None:
@@ -269,9 +225,12 @@ def _add_submit(sub: _Subparsers) -> None:
     add_plan_options(submit)
     add_bus_options(submit)
     submit.add_argument(
-        "--idempotency-key", help="a resubmission with the same key returns the existing job"
+        "--idempotency-key",
+        help="a resubmission with the same key returns the existing job (default: none)",
     )
-    submit.add_argument("--wait", action="store_true", help="follow progress, write the plan")
+    submit.add_argument(
+        "--wait", action="store_true", help="follow progress, then write the plan to --out"
+    )
     submit.add_argument(
         "--out",
         type=Path,
@@ -285,13 +244,15 @@ def _add_submit(sub: _Subparsers) -> None:
 def _add_job_commands(sub: _Subparsers) -> None:
     """``vantage status``, ``result`` and ``cancel``: one job of a running cluster."""
     for name, text in (
-        ("status", "show a job's state"),
-        ("result", "write a job's plan"),
+        ("status", "show a job's state, stage, shards done and elapsed time"),
+        ("result", "write a done job's plan"),
         ("cancel", "cancel a job"),
     ):
         cmd = sub.add_parser(name, help=text)
-        cmd.add_argument("job_id")
+        cmd.add_argument("job_id", metavar="JOB", help=_JOB_HELP)
         add_bus_options(cmd)
+        if name == "status":
+            cmd.add_argument("--json", action="store_true", help="print JSON instead of text")
         if name == "result":
             cmd.add_argument(
                 "--out",
@@ -299,6 +260,13 @@ def _add_job_commands(sub: _Subparsers) -> None:
                 default=_PLAN_OUT,
                 help=f"plan JSON to write (default: {_PLAN_OUT})",
             )
+            cmd.add_argument(
+                "--wait",
+                action="store_true",
+                help="if the job is still running, follow its progress until it ends "
+                "(default: say so and exit 1)",
+            )
+            cmd.add_argument("--quiet", action="store_true", help="with --wait: no progress")
 
 
 def _add_reach(sub: _Subparsers) -> None:
@@ -308,7 +276,7 @@ def _add_reach(sub: _Subparsers) -> None:
         help="which viewpoints of a plan a UR5e cell reaches without collisions, and "
         "the cycle time in the paper's and a TSP order",
     )
-    reach.add_argument("plan", type=Path, help="the plan JSON")
+    reach.add_argument("plan", type=Path, help="the plan JSON, as plan or run wrote it")
     reach.add_argument(
         "--turntable",
         type=int,
@@ -353,22 +321,31 @@ def _add_audit(sub: _Subparsers) -> None:
     audit = sub.add_parser("audit", help="read audit trails (MCAP files or folders)")
     audit_sub = audit.add_subparsers(dest="audit_command", required=True)
     tl = audit_sub.add_parser("timeline", help="a job's merged, time-ordered story")
-    tl.add_argument("files", nargs="+", type=Path)
-    tl.add_argument("--job", help="job id (default: list the jobs found)")
-    tl.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    tl.add_argument("files", nargs="+", type=Path, help=_AUDIT_FILES_HELP)
+    tl.add_argument(
+        "--job",
+        metavar="JOB",
+        help="the job to tell: a summary per stage, then every event "
+        "(default: one line per job found)",
+    )
+    tl.add_argument("--json", action="store_true", help="print JSON instead of text")
 
     scene = audit_sub.add_parser("export-scene", help="a plan's Foxglove scene (MCAP)")
     scene.add_argument("plan", type=Path, help="the plan JSON")
-    scene.add_argument("--part", required=True, help="the part it was planned for")
+    scene.add_argument(
+        "--part", required=True, help="the part it was planned for: a name or a mesh file"
+    )
     add_units_option(scene)
-    scene.add_argument("--job", help="job id to note in the scene's metadata")
+    scene.add_argument("--job", help="job id to note in the scene's metadata (default: none)")
     scene.add_argument(
         "--out", type=Path, default=Path("scene.mcap"), help="scene to write (default: scene.mcap)"
     )
 
     rec = audit_sub.add_parser("recover", help="rewrite an unfinished file as a valid one")
-    rec.add_argument("file", type=Path)
-    rec.add_argument("--out", type=Path, help="default: FILE with .recovered.mcap")
+    rec.add_argument("file", type=Path, help="the unfinished MCAP audit file")
+    rec.add_argument(
+        "--out", type=Path, help="the file to write (default: FILE with .recovered.mcap)"
+    )
 
 
 def _add_replay(sub: _Subparsers) -> None:
@@ -376,8 +353,10 @@ def _add_replay(sub: _Subparsers) -> None:
     replay = sub.add_parser(
         "replay", help="re-run a recorded job and check it, or republish it onto the bus"
     )
-    replay.add_argument("files", nargs="+", type=Path)
-    replay.add_argument("--job", help="the job (required with --verify)")
+    replay.add_argument("files", nargs="+", type=Path, help=_AUDIT_FILES_HELP)
+    replay.add_argument(
+        "--job", metavar="JOB", help="the job (required with --verify; default: every job)"
+    )
     mode = replay.add_mutually_exclusive_group(required=True)
     mode.add_argument(
         "--verify",
@@ -389,7 +368,12 @@ def _add_replay(sub: _Subparsers) -> None:
         action="store_true",
         help="send the recorded requests again, with their timing, to --namespace",
     )
-    replay.add_argument("--rate", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    replay.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        help="with --republish: time scale, 2 = twice as fast (default: 1)",
+    )
     replay.add_argument(
         "--events", action="store_true", help="with --republish, also publish the recorded events"
     )
@@ -400,13 +384,15 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
     """The local group ``up`` and ``run`` start (`GroupSpec`); unset options leave the
     ``--config`` file's values, or the group's defaults."""
     parser.add_argument(
-        "--config", type=Path, help="launch config (see deploy/local.toml); options given here win"
+        "--config",
+        type=Path,
+        help="launch config TOML (see deploy/local.toml); options given here win (default: none)",
     )
     parser.add_argument(
         "--segmenters",
         type=int,
         default=None,
-        help=f"segmenter workers (default: {default_of(GroupSpec, 'segmenters')})",
+        help=f"segmenter workers to start (default: {default_of(GroupSpec, 'segmenters')})",
     )
     parser.add_argument(
         "--port",
@@ -432,7 +418,7 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         "--audit-dir",
         type=Path,
         default=None,
-        help="every process records its bus traffic to MCAP files here",
+        help="every process records its bus traffic to MCAP files here (default: none)",
     )
     parser.add_argument(
         "--robot-dir",
@@ -451,26 +437,59 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``vantage`` console script."""
-    args = _parser(state_home(os.environ)).parse_args(argv)
+    """Entry point of the ``vantage`` console script: any error is one line on stderr (a
+    traceback only with ``--debug``); exit 2 when the command cannot work as given, 1 when it
+    failed (`vantage.commands.errors`)."""
+    parser = _parser(state_home(os.environ))
+    _add_debug(parser)
+    args = parser.parse_args(argv)
     try:
-        if args.command == "plan":
-            return _plan(args)
-        if args.command == "bench":
-            from vantage.bench import run_bench
+        return _command(args)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print("vantage: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if args.debug:
+            raise
+        from vantage.commands.errors import explain
 
-            return run_bench(args)
-        if args.command == "camera":
-            from common.camera import load_camera
+        problem = explain(exc)
+        message = " ".join(line.strip() for line in problem.message.splitlines() if line.strip())
+        print(f"vantage: error: {message}", file=sys.stderr)
+        return problem.exit_code
 
-            print(json.dumps(load_camera(args.camera).summary(), indent=2))
-            return 0
-        from vantage import commands
 
-        return commands.run(args)
-    except VantageError as exc:
-        print(f"vantage: error: {exc}", file=sys.stderr)
-        return 2
+def _add_debug(parser: argparse.ArgumentParser, *, top: bool = True) -> None:
+    """``--debug`` before or after any command: errors raise with their traceback."""
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        default=False if top else argparse.SUPPRESS,  # a command's default must not undo it
+        help="show an error's traceback instead of one line",
+    )
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                _add_debug(command, top=False)
+
+
+def _command(args: argparse.Namespace) -> int:
+    """Run the parsed command."""
+    if args.command == "plan":
+        return _plan(args)
+    if args.command == "bench":
+        from vantage.bench import run_bench
+
+        return run_bench(args)
+    if args.command == "camera":
+        from vantage.commands.camera import camera
+
+        return camera(args)
+    from vantage import commands
+
+    return commands.run(args)
 
 
 def _plan(args: argparse.Namespace) -> int:

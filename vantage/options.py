@@ -22,6 +22,7 @@ from common.models import PlanSettings
 from common.units import LengthUnit
 
 __all__ = [
+    "add_bench_options",
     "add_bus_options",
     "add_execute_options",
     "add_field_option",
@@ -32,6 +33,7 @@ __all__ = [
     "bus_config",
     "default_of",
     "execute_settings",
+    "flag_of",
     "plan_settings",
     "shown",
 ]
@@ -44,16 +46,24 @@ _PLAN_OPTIONS: dict[str, tuple[str, str]] = {
         "stage-2 search for K: bo (Bayesian optimisation), exp (exponential), or auto, "
         "chosen per patch (default: {default})",
     ),
-    "--seed": ("seed", "seed of every random choice (default: {default})"),
+    "--seed": (
+        "seed",
+        "seed of every random choice: the same seed gives the same plan (default: {default})",
+    ),
     "--points-per-fov": (
         "points_per_fov",
-        "planning sample points per FOV circle (default: {default})",
+        "planning sample density, in points per FOV circle (default: {default})",
     ),
     "--max-incidence-deg": (
         "max_incidence_deg",
-        "largest imaged angle between normal and view ray (default: {default})",
+        "largest angle, in degrees, between a surface normal and the view ray that still "
+        "counts as imaged (default: {default})",
     ),
-    "--regions": ("regions", "viewpoint regions (default: {default})"),
+    "--regions": (
+        "regions",
+        "how many viewpoint regions (top, bottom, left, ...) the views are grouped into for "
+        "the visiting order: a count, not an area (that is --region-mm2) (default: {default})",
+    ),
     "--presegment": (
         "presegment",
         "region-growing: grow smooth faces over normals and curvature first and run stage 1 "
@@ -76,14 +86,19 @@ _PLAN_OPTIONS: dict[str, tuple[str, str]] = {
     ),
     "--ilp-seconds": (
         "ilp_seconds",
-        "with --method cover: time limit of the ILP polish, 0 skips it (default: {default})",
+        "with --method cover: time limit of the ILP polish, in seconds; 0 skips it "
+        "(default: {default})",
     ),
     "--region-mm2": (
         "cover_region_mm2",
-        "with --method cover: surface area per region shard, which cluster workers plan "
-        "side by side; each shard boundary costs a few views (default: {default})",
+        "with --method cover: the surface area, in mm², of each region shard that cluster "
+        "workers plan side by side: an area, not a count (that is --regions); each shard "
+        "boundary costs a few views (default: {default})",
     ),
 }
+
+#: Placeholders for the planning options whose value is easily mistaken for another's.
+_METAVARS = {"--regions": "COUNT", "--region-mm2": "MM2", "--ilp-seconds": "S"}
 
 
 def default_of(model: type, name: str) -> Any:
@@ -101,12 +116,17 @@ def shown(value: object) -> str:
 
 
 def add_field_option(
-    parser: argparse._ActionsContainer, flag: str, model: type, name: str, help: str
+    parser: argparse._ActionsContainer,
+    flag: str,
+    model: type,
+    name: str,
+    help: str,
+    metavar: str | None = None,
 ) -> None:
     """Add ``flag`` for field ``name`` of ``model``: the field's default and type, or for a
     ``Literal`` field its values as choices; ``{default}`` in ``help`` shows the default."""
     default = default_of(model, name)
-    kwargs: dict[str, Any] = {"type": type(default)}
+    kwargs: dict[str, Any] = {"type": type(default), "metavar": metavar}
     if issubclass(model, BaseModel):
         annotation = model.model_fields[name].annotation
         if get_origin(annotation) is Literal:
@@ -123,7 +143,10 @@ def _dashed(choice: str) -> str:
 def add_units_option(parser: argparse._ActionsContainer) -> None:
     """``--units``: the length unit of a mesh file, one of `common.units.LengthUnit`."""
     parser.add_argument(
-        "--units", choices=get_args(LengthUnit), help="units of the mesh file (required for files)"
+        "--units",
+        choices=get_args(LengthUnit),
+        help="length unit of the mesh file: required for a mesh file; bundled and generated "
+        "parts know theirs",
     )
 
 
@@ -131,8 +154,9 @@ def add_part_argument(parser: argparse.ArgumentParser) -> None:
     """The part to plan and the units of its file."""
     parser.add_argument(
         "part",
-        help="mesh file (STL/OBJ/PLY), bundled part name (wing, ring, ...) "
-        "or generated part (hollow_cylinder)",
+        metavar="PART",
+        help="the part: a mesh file (STL/OBJ/PLY, with --units), a bundled part name (wing, "
+        "ring, ...) or a generated part (hollow_cylinder)",
     )
     add_units_option(parser)
 
@@ -140,7 +164,7 @@ def add_part_argument(parser: argparse.ArgumentParser) -> None:
 def add_plan_option(parser: argparse.ArgumentParser, flag: str) -> None:
     """One planning option of `_PLAN_OPTIONS` (``--seed``, ...)."""
     name, text = _PLAN_OPTIONS[flag]
-    add_field_option(parser, flag, PlanSettings, name, text)
+    add_field_option(parser, flag, PlanSettings, name, text, _METAVARS.get(flag))
 
 
 def add_plan_options(parser: argparse.ArgumentParser) -> None:
@@ -149,7 +173,8 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--camera",
         default="paper",
-        help=f"camera preset ({', '.join(PRESETS)}) or .json/.yaml file (default: paper)",
+        help=f"camera: a preset ({', '.join(PRESETS)}) or a .json/.yaml file of CameraModel "
+        "fields, sizes in mm and px (default: paper)",
     )
     for flag in _PLAN_OPTIONS:
         add_plan_option(parser, flag)
@@ -170,12 +195,98 @@ def plan_settings(args: argparse.Namespace) -> PlanSettings:
     return PlanSettings(**values)
 
 
+def flag_of(field: str) -> str:
+    """The flag that sets settings field ``field``, for messages: ``cover_region_mm2`` is
+    ``--region-mm2``; every other field's flag is its name, dashed."""
+    flags = {name: flag for flag, (name, _) in _PLAN_OPTIONS.items()}
+    return flags.get(field, "--" + _dashed(field))
+
+
+def add_bench_options(bench: argparse.ArgumentParser) -> None:
+    """``vantage bench``: which parts, which benchmark, and the settings they are planned with."""
+    bench.add_argument(
+        "--manifest", type=Path, help="parts manifest (default: the bundled paper parts)"
+    )
+    bench.add_argument("--parts", help="comma-separated part names to run (default: all)")
+    bench.add_argument(
+        "--json", type=Path, dest="json_out", help="also write the results here (default: none)"
+    )
+    bench.add_argument(
+        "--table2",
+        action="store_true",
+        help="rebuild the paper's Table 2 (BO vs exponential search)",
+    )
+    bench.add_argument(
+        "--large",
+        action="store_true",
+        help="also plan a 100 000-triangle hollow cylinder of 24 000 mm²",
+    )
+    bench.add_argument(
+        "--generated",
+        action="store_true",
+        help="plan the generated parts the planner was not tuned on (twisted blade, bracket "
+        "with holes, channel, torus, blind-hole block) instead of the paper's",
+    )
+    add_plan_option(bench, "--seed")
+    bench.add_argument(
+        "--presegment",
+        action="store_true",
+        help="plan every part without and with region-growing pre-segmentation, side by side",
+    )
+    add_plan_option(bench, "--planar-restarts")
+    bench.add_argument(
+        "--methods",
+        help="compare planning methods side by side, e.g. paper,cover (default: paper only)",
+    )
+    bench.add_argument(
+        "--footprints",
+        help="with --methods: footprints to compare, e.g. circle,square (default: circle)",
+    )
+    _add_bench_cluster_options(bench)
+
+
+def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
+    """``vantage bench --cluster``: the local cluster benchmark and what it runs."""
+    bench.add_argument(
+        "--cluster",
+        action="store_true",
+        help="benchmark a local cluster instead: plan time per segmenter count, queue "
+        "overhead, small-job throughput, plan equal to the in-process one",
+    )
+    bench.add_argument(
+        "--segmenters",
+        default="1,2",
+        help="with --cluster: comma-separated segmenter counts to run (default: 1,2)",
+    )
+    bench.add_argument(
+        "--part",
+        default="hollow_cylinder",
+        help="with --cluster: the part to time (default: hollow_cylinder)",
+    )
+    bench.add_argument(
+        "--tiny-jobs",
+        type=int,
+        default=10,
+        help="with --cluster: small jobs submitted at once for throughput (default: 10)",
+    )
+    bench.add_argument(
+        "--log-dir",
+        type=Path,
+        help="with --cluster: keep each cluster process's log here (default: discarded)",
+    )
+    bench.add_argument(
+        "--audit",
+        action="store_true",
+        help="with --cluster: every process records to MCAP (compare with and without)",
+    )
+
+
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
     """Where the bus is: the router endpoint, the namespace, an optional zenoh config file."""
     parser.add_argument(
         "--connect",
         default=None,
-        help=f"router endpoint (default: {DEFAULT_ENDPOINT}, or the endpoints "
+        help=f"router endpoint, tcp/HOST:PORT (default: {DEFAULT_ENDPOINT}, or the endpoints "
         "of --zenoh-config when given)",
     )
     add_field_option(
@@ -185,7 +296,9 @@ def add_bus_options(parser: argparse.ArgumentParser) -> None:
         "namespace",
         "key namespace: vantage/<namespace>/... (default: {default})",
     )
-    parser.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config file")
+    parser.add_argument(
+        "--zenoh-config", type=Path, help="zenoh JSON5 client config file (default: none)"
+    )
 
 
 def bus_config(args: argparse.Namespace) -> BusConfig:
@@ -214,9 +327,9 @@ def add_execute_options(parser: argparse.ArgumentParser) -> None:
         (
             "--turntable-stops",
             "turntable_stops",
-            "turntable angles to try, 1: none (default: {default})",
+            "turntable angles to try, evenly spaced; 1: no turntable (default: {default})",
         ),
-        ("--image-px", "image_px", "simulated image side, px (default: {default})"),
+        ("--image-px", "image_px", "simulated image side, in px (default: {default})"),
         (
             "--path-check",
             "path_check",
@@ -225,6 +338,12 @@ def add_execute_options(parser: argparse.ArgumentParser) -> None:
         ),
     ):
         add_field_option(group, flag, ExecuteSettings, name, text)
+    group.add_argument(
+        "--overlay",
+        action="store_true",
+        help="write the viewpoint id, region and in-focus share into each saved image "
+        "(default: off; the pose is in every PNG's metadata either way)",
+    )
     group.add_argument(
         "--execution",
         type=Path,
@@ -241,4 +360,5 @@ def execute_settings(args: argparse.Namespace) -> ExecuteSettings | None:
         turntable_stops=args.turntable_stops,
         image_px=args.image_px,
         path_check=args.path_check,
+        overlay=args.overlay,
     )

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from common.errors import VantageError
 from services.dispatcher import dag
 from services.dispatcher.retry import RetryPolicy
 
-__all__ = ["Outcome", "Store", "TaskRow"]
+__all__ = ["Outcome", "Store", "StoreError", "TaskRow"]
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -86,22 +87,55 @@ class Outcome:
     new_tasks: int = 0
 
 
+class StoreError(VantageError):
+    """Raised when the queue's database cannot be created or opened in its data directory."""
+
+    def __init__(self, data_dir: Path, detail: str, fix: str) -> None:
+        self.data_dir = data_dir
+        self.detail = detail
+        self.fix = fix
+        super().__init__(f"the job queue in {data_dir}: {detail}; {fix}")
+
+
+def _open(data_dir: Path, path: Path) -> sqlite3.Connection:
+    """The queue's database at ``path``, created with its tables if new; `StoreError` when the
+    directory cannot hold it (not writable, not a directory) or the file is not a queue."""
+    other = "or give the dispatcher another data directory"
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fix = f"fix the path {other}"
+        raise StoreError(data_dir, f"cannot create it ({exc.strerror})", fix) from None
+    try:
+        db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+        try:
+            db.row_factory = sqlite3.Row
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
+            db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError:
+            db.close()
+            raise
+        return db
+    except sqlite3.DatabaseError as exc:
+        if isinstance(exc, sqlite3.OperationalError):  # the file system refuses
+            fix = f"make it writable for this user {other}"
+            raise StoreError(data_dir, f"cannot write {path.name} ({exc})", fix) from None
+        fix = f"move {path.name} out of the way (its jobs are lost) {other}"
+        raise StoreError(data_dir, f"{path.name} is not a queue database ({exc})", fix) from None
+
+
 class Store:
     """The queue's tables in one SQLite file under ``data_dir``; thread-safe."""
 
     def __init__(
         self, data_dir: str | Path, *, policy: RetryPolicy | None = None, seed: int | None = None
     ) -> None:
-        Path(data_dir).mkdir(parents=True, exist_ok=True)
         self.path = Path(data_dir) / "queue.sqlite3"
         self.policy = policy or RetryPolicy()
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(_SCHEMA)
+        self._db = _open(Path(data_dir), self.path)
 
     def close(self) -> None:
         with self._lock:

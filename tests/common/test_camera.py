@@ -108,9 +108,9 @@ def test_dof_from_f_number_and_circle_of_confusion(f_number, coc_mm, magnificati
     assert cam.dof_m == pytest.approx(expected_mm * 1e-3, rel=1e-12)
 
 
-def test_dof_mm_takes_precedence_over_the_aperture():
-    cam = CameraModel.model_validate(_spec(dof_mm=3.0, f_number=8.0, coc_mm=0.01))
-    assert cam.dof_m == pytest.approx(3e-3, rel=1e-15)
+def test_dof_mm_and_the_aperture_together_are_refused():
+    with pytest.raises(ValidationError, match=r"both dof_mm \(3\) and f_number \(8\) given"):
+        CameraModel.model_validate(_spec(dof_mm=3.0, f_number=8.0, coc_mm=0.01))
 
 
 # --- validation ----------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
 `cluster`: router, dispatcher, worker, up, run; `jobs`: submit, status, result, cancel,
 dead-letters; `audit`: audit and replay; `reach`: a plan's reachability on the cell;
-`plan_output` writes a plan with its pictures, which `rebuild` reconstructs from the plan file.
+`plan_output` writes a plan with its pictures, which `rebuild` reconstructs from the plan file;
+`errors`: the boundary that turns what any of them raises into one line and an exit code.
 """
 
 from __future__ import annotations
@@ -11,9 +12,7 @@ import argparse
 import logging
 import sys
 
-from common.wire import WireError
 from vantage.commands import audit, cluster, jobs, reach
-from vantage.commands.errors import CommandError
 
 __all__ = ["run"]
 
@@ -38,7 +37,4 @@ def run(args: argparse.Namespace) -> int:
         "reach": reach.reach,
         "replay": audit.replay,
     }[args.command]
-    try:
-        return handler(args)
-    except WireError as exc:
-        raise CommandError(exc.reply.message) from exc
+    return handler(args)

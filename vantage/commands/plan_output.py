@@ -8,9 +8,34 @@ from pathlib import Path
 from typing import Any
 
 from common.models import Plan
+from vantage.commands.errors import CommandError, first_problem
 from vantage.commands.rebuild import rebuild_run
 
-__all__ = ["summary_line", "write_plan"]
+__all__ = ["read_plan", "summary_line", "write_plan"]
+
+#: What to give a command that reads a plan.
+_PLAN_FIX = "give the plan JSON that `vantage plan` or `vantage run` wrote (--out)"
+
+
+def read_plan(path: Path) -> Plan:
+    """The plan file ``path``; a missing, unreadable or other file is a usage `CommandError`
+    that names it and its first problem."""
+    from pydantic import ValidationError
+
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CommandError(f"{path}: no such plan file: {_PLAN_FIX}", usage=True) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) else "not text"
+        raise CommandError(f"{path}: cannot read it ({reason}): {_PLAN_FIX}", usage=True) from None
+    try:
+        return Plan.model_validate_json(text)
+    except ValidationError as exc:
+        problem = first_problem(exc)
+        raise CommandError(
+            f"{path} is not a Vantage plan ({problem}): {_PLAN_FIX}", usage=True
+        ) from None
 
 
 def write_plan(
