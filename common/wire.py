@@ -163,6 +163,8 @@ class JobStatus(Message):
     #: Tasks by stage and state, e.g. {"fov": {"done": 5, "pending": 3}}.
     tasks: dict[str, dict[str, int]]
     error: str | None = None
+    #: Seconds since the submit: until now while running, until the job ended otherwise.
+    elapsed_s: float | None = None
 
 
 class ResultReply(Message):

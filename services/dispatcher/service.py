@@ -311,6 +311,11 @@ class Dispatcher:
             part_name=job["part_name"],
             tasks=self.store.task_counts(job["id"]),
             error=job["error"],
+            elapsed_s=(
+                (time.time_ns() if job["state"] == "running" else job["updated_ns"])
+                - job["created_ns"]
+            )
+            / 1e9,
         )
 
     def _result(self, request: StatusRequest) -> Message:

@@ -60,7 +60,7 @@ def test_camera_file(tmp_path: Path, capsys) -> None:
         "sensor_height_px: 6336\nmagnification: 0.5\nroi_width_px: 2000\nroi_height_px: 1000\n"
         "f_number: 8\ncoc_mm: 0.01\nstandoff_mm: 200\n"
     )
-    assert main(["camera", str(cam)]) == 0
+    assert main(["camera", str(cam), "--json"]) == 0
     optics = json.loads(capsys.readouterr().out)
     assert optics["fov_diameter_mm"] == pytest.approx(1000 * 23.8 / 6336 / 0.5)
     assert optics["dof_mm"] == pytest.approx(2 * 8 * 0.01 * 1.5 / 0.25)

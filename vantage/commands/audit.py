@@ -8,14 +8,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from common.bus import open_bus
-from common.models import Plan
 from vantage.commands.errors import CommandError
 from vantage.commands.rebuild import rebuild_run
 from vantage.options import bus_config
 
 if TYPE_CHECKING:
     from common.audit import AuditRecord
-    from vantage.replay import TimelineRow
 
 __all__ = ["audit", "replay"]
 
@@ -32,8 +30,9 @@ def audit(args: argparse.Namespace) -> int:
 def _export_scene(args: argparse.Namespace) -> int:
     """``vantage audit export-scene``: a plan's Foxglove scene."""
     from core.scene import export_scene
+    from vantage.commands.plan_output import read_plan
 
-    plan = Plan.model_validate_json(args.plan.read_text())
+    plan = read_plan(args.plan)
     run, mesh = rebuild_run(plan, args.part, args.units)
     export_scene(run, mesh, args.out, job_id=args.job)
     print(f"wrote {args.out}: open it in Foxglove (3D panel: /part, /segments, /frusta)")
@@ -51,52 +50,10 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _timeline(args: argparse.Namespace) -> int:
-    """``vantage audit timeline``: a job's story across every service's audit file, or the jobs
-    the files hold."""
-    from vantage.replay import timeline, to_json
+    """``vantage audit timeline``: the jobs the files hold, or one job's story."""
+    from vantage.commands.timeline import timeline
 
-    records = _load(args.files)
-    if args.job is None:
-        jobs = sorted(
-            {
-                r.payload["job_id"]
-                for r in records
-                if r.topic == "vantage.submit.reply" and "job_id" in r.payload
-            }
-        )
-        print("\n".join(jobs) if jobs else "no jobs in these files")
-        return 0
-    try:
-        rows = timeline(records, args.job)
-    except ValueError as exc:
-        raise CommandError(str(exc)) from exc
-    if args.json:
-        print(to_json(rows))
-    else:
-        _print_timeline(args.job, rows)
-    return 0
-
-
-def _print_timeline(job: str, rows: list[TimelineRow]) -> None:
-    """The timeline as a rich table, wide enough even when output is piped."""
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"job {job}: {len(rows)} events")
-    for col in ("t (s)", "service", "event", "stage", "shard", "worker", "detail"):
-        table.add_column(col)
-    for r in rows:
-        table.add_row(
-            f"{r.time_s:.3f}",
-            r.service,
-            r.what,
-            r.stage or "",
-            "" if r.shard is None else str(r.shard),
-            r.worker or "",
-            r.detail,
-        )
-    console = Console()
-    (console if console.is_terminal else Console(width=160)).print(table)
+    return timeline(args, _load(args.files))
 
 
 def replay(args: argparse.Namespace) -> int:
@@ -104,15 +61,26 @@ def replay(args: argparse.Namespace) -> int:
     check it (exit 1 when a result differs)."""
     if args.republish:
         return _republish(args)
+    from vantage.progress import task_progress
     from vantage.replay import verify
 
     if args.job is None:
-        raise CommandError("replay --verify needs --job JOB (vantage audit timeline lists them)")
-    records = _load(args.files)
-    try:
-        result, _ = verify(records, args.job)
-    except ValueError as exc:
-        raise CommandError(str(exc)) from exc
+        raise CommandError(
+            "replay --verify needs --job JOB (vantage audit timeline lists them)", usage=True
+        )
+    with task_progress("replay") as show:
+        show("reading the audit files")
+        records = _load(args.files)
+
+        def step(task: str, done: int, total: int) -> None:
+            stage, _, shard = task.partition(":")
+            what = f"re-running {stage}, shard {shard}" if shard else "comparing the plan file"
+            show(what, done, total)
+
+        try:
+            result, _ = verify(records, args.job, progress=step)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from exc
     for line in result.differences:
         print(f"DIFFERS  {line}")
     print(
@@ -137,6 +105,13 @@ def _load(files: list[Path]) -> list[AuditRecord]:
     """The audit records of ``files`` (MCAP files or folders)."""
     from vantage.replay import load_records
 
+    for path in files:
+        if not path.exists():
+            raise CommandError(
+                f"{path}: no such file or folder: give the folder --audit-dir wrote "
+                "(e.g. out/audit) or its .mcap files",
+                usage=True,
+            )
     try:
         return load_records(files)
     except ValueError as exc:

@@ -102,19 +102,63 @@ def _group_spec(
     return GroupSpec(**{"data_dir": state / "queue", "robot_dir": state / "robot", **given})
 
 
+def _check_inputs(args: argparse.Namespace) -> None:
+    """Read the part and the camera and build the settings as the submit will, so that a
+    mistake in them is reported before a cluster starts for it."""
+    from common.camera import load_camera
+    from core.parts import part_source
+    from vantage.options import execute_settings, plan_settings
+
+    part_source(args.part, args.units)
+    load_camera(args.camera)
+    plan_settings(args)
+    execute_settings(args)
+
+
+def _check_group(spec: GroupSpec) -> None:
+    """Check what the group's children would fail on, so that it is one error here rather
+    than a child restarting in the background: the router's port is free, and the queue the
+    dispatcher will open opens (`StoreError`)."""
+    import socket
+
+    from services.dispatcher.store import Store
+    from vantage.commands.errors import CommandError
+
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a listener does
+        try:
+            sock.bind(("127.0.0.1", spec.port))
+        except OSError:
+            raise CommandError(
+                f"port {spec.port} on 127.0.0.1 is in use (is a `vantage up` running "
+                "already?): stop it, or pass --port"
+            ) from None
+    Store(spec.data_dir).close()
+
+
 def up(args: argparse.Namespace) -> int:
-    """``vantage up``: router, dispatcher and workers on loopback until Ctrl-C."""
-    from common.signals import wait_for_shutdown
+    """``vantage up``: router, dispatcher and workers on loopback until Ctrl-C (or SIGTERM),
+    saying when it stops and when it has stopped."""
+    from common.signals import shutdown_event, wait_for_shutdown
     from vantage.cluster import LocalCluster
 
     spec = _group_spec(args, port=args.port, data_dir=args.data_dir, robot_dir=args.robot_dir)
+    _check_group(spec)
+    shutdown_event()  # from here on, Ctrl-C stops the cluster in order (even while it starts)
     with LocalCluster(spec):
         print(
             f"cluster up on {spec.endpoint}, namespace {spec.namespace}, "
-            f"{spec.segmenters} segmenters; Ctrl-C stops it",
+            f"{spec.segmenters} segmenter{'' if spec.segmenters == 1 else 's'}; Ctrl-C stops it",
             file=sys.stderr,
         )
         wait_for_shutdown()
+        print(
+            "stopping the cluster: the workers finish the tasks they hold, then the dispatcher "
+            f"and the router stop (the queue in {spec.data_dir} keeps every job) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+    print("cluster stopped", file=sys.stderr)
     return 0
 
 
@@ -122,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     """``vantage run``: plan a part on a local cluster started for it, and stop the cluster."""
     from vantage.cluster import LocalCluster, free_port
 
+    _check_inputs(args)
     with contextlib.ExitStack() as stack:
 
         def scratch(prefix: str) -> Path:
@@ -132,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
         spec = _group_spec(
             args, port=args.port or free_port(), data_dir=data_dir, robot_dir=robot_dir
         )
+        _check_group(spec)
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
         result = submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)

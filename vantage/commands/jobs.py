@@ -9,15 +9,20 @@ import json
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import get_args
 
 from common.bus import BusConfig, open_bus
-from common.wire import Event, ResultReply
+from common.wire import Event, JobStatus, ResultReply, Stage
+from vantage.commands.errors import CommandError
 from vantage.commands.plan_output import write_plan
 from vantage.options import bus_config, execute_settings, plan_settings
 
 __all__ = [
     "cancel",
     "dead_letters",
+    "describe_status",
+    "duration",
+    "job_progress",
     "result",
     "status",
     "submit",
@@ -37,14 +42,16 @@ def submit(args: argparse.Namespace) -> int:
     from core.parts import part_source
     from vantage.client import Client
 
+    source, camera = part_source(args.part, args.units), load_camera(args.camera)
+    settings, execute = plan_settings(args), execute_settings(args)  # mistakes before the bus
     with open_bus(bus_config(args)) as bus:
         reply = Client(bus).submit(
-            part_source(args.part, args.units),
-            load_camera(args.camera),
-            plan_settings(args),
+            source,
+            camera,
+            settings,
             repair=args.repair,
             idempotency_key=args.idempotency_key,
-            execute=execute_settings(args),
+            execute=execute,
         )
     print(reply.job_id + (" (existing job for this idempotency key)" if reply.duplicate else ""))
     return 0
@@ -65,6 +72,7 @@ def submit_and_wait(
 
     source = part_source(args.part, args.units)
     camera = load_camera(args.camera)
+    settings, execute = plan_settings(args), execute_settings(args)  # mistakes before the bus
     recorder = AuditRecorder(audit_dir, "client") if audit_dir else None
     with contextlib.ExitStack() as stack:
         if recorder is not None:
@@ -72,12 +80,7 @@ def submit_and_wait(
         bus = stack.enter_context(open_bus(config, recorder))
         client = Client(bus)
         job = client.submit(
-            source,
-            camera,
-            plan_settings(args),
-            repair=args.repair,
-            idempotency_key=key,
-            execute=execute_settings(args),
+            source, camera, settings, repair=args.repair, idempotency_key=key, execute=execute
         ).job_id
         print(f"job {job}", file=sys.stderr)
         with _event_progress(source.name, enabled=not args.quiet) as on_event:
@@ -151,21 +154,81 @@ def write_execution(execution_json: str | None, args: argparse.Namespace) -> Non
 
 
 def status(args: argparse.Namespace) -> int:
-    """``vantage status``: a job's state; exit 1 when it failed."""
+    """``vantage status``: a job's state, stage, shards and elapsed time (``--json``: the raw
+    status); exit 1 when it failed."""
     from vantage.client import Client
 
     with open_bus(bus_config(args)) as bus:
         job = Client(bus).status(args.job_id)
-    print(job.model_dump_json(indent=2))
+    print(job.model_dump_json(indent=2) if args.json else describe_status(job))
     return 0 if job.state != "failed" else 1
 
 
+def describe_status(job: JobStatus) -> str:
+    """A job's status for a person: one summary line, one line per stage, and its error."""
+    stage, done, total = job_progress(job)
+    elapsed = "" if job.elapsed_s is None else f", {duration(job.elapsed_s)} elapsed"
+    where = f"stage {stage}, {done}/{total} shards done" if stage else "no tasks yet"
+    lines = [f"job {job.job_id} ({job.part_name}): {job.state}, {where}{elapsed}"]
+    for name in _stage_order(job):
+        counts = job.tasks[name]
+        rest = ", ".join(f"{n} {state}" for state, n in sorted(counts.items()) if state != "done")
+        line = f"  {name:<8}{counts.get('done', 0)}/{sum(counts.values())} done"
+        lines.append(line + (f", {rest}" if rest else ""))
+    if job.error:
+        lines.append(f"error: {job.error}")
+    return "\n".join(lines)
+
+
+def job_progress(job: JobStatus) -> tuple[str | None, int, int]:
+    """The stage a job is at (the first not wholly done, else its last) and that stage's
+    shards done and in all; no stage before its first task exists."""
+    stages = _stage_order(job)
+    if not stages:
+        return None, 0, 0
+    counts = [job.tasks[name] for name in stages]
+    at = next((i for i, c in enumerate(counts) if c.get("done", 0) < sum(c.values())), -1)
+    return stages[at], counts[at].get("done", 0), sum(counts[at].values())
+
+
+def _stage_order(job: JobStatus) -> list[str]:
+    """The job's stages in pipeline order."""
+    order = get_args(Stage)
+    return sorted(job.tasks, key=lambda s: order.index(s) if s in order else len(order))
+
+
+def duration(seconds: float) -> str:
+    """A duration for a person: ``12.3 s``, ``4 min 05 s``, ``2 h 03 min``."""
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes, secs = divmod(round(seconds), 60)
+    if minutes < 60:
+        return f"{minutes} min {secs:02d} s"
+    return f"{minutes // 60} h {minutes % 60:02d} min"
+
+
 def result(args: argparse.Namespace) -> int:
-    """``vantage result``: write a done job's plan (and its execution report)."""
+    """``vantage result``: write a done job's plan (and its execution report). A job still
+    running is reported at once, with its stage, unless ``--wait`` asks to follow it."""
     from vantage.client import Client
 
     with open_bus(bus_config(args)) as bus:
-        reply = Client(bus).results(args.job_id)
+        client = Client(bus)
+        job = client.status(args.job_id)
+        if job.state == "running":
+            stage, done, total = job_progress(job)
+            running = f"job {job.job_id} is still running" + (
+                f" (stage {stage}, {done}/{total} shards)" if stage else ""
+            )
+            if not args.wait:
+                raise CommandError(f"{running}; pass --wait to wait for it")
+            print(f"{running}: waiting for it", file=sys.stderr)
+            with _event_progress(job.part_name, enabled=not args.quiet) as on_event:
+                client.wait(job.job_id, on_event=on_event)
+        elif job.state != "done":
+            why = f": {job.error}" if job.error else ""
+            raise CommandError(f"job {job.job_id} {job.state}, so it has no plan{why}")
+        reply = client.results(args.job_id)
     write_plan(reply.plan_json, args.out)
     args.execution = None
     write_execution(reply.execution_json, args)
