@@ -14,7 +14,7 @@ OUT ?= out
 
 setup: $(if $(filter .tools/bin/uv,$(UV)),.tools/bin/uv)
 	@sh scripts/ensure-system-deps.sh
-	@$(UV) sync --locked --quiet
+	@sh scripts/sync-venv.sh $(UV)
 
 # The main job on the embedded default: a local cluster (router, dispatcher, 2 segmenters,
 # a viewpoint worker, a robot bridge with a simulated UR5e cell) on loopback plans the paper's
@@ -23,6 +23,7 @@ demo: setup
 	$(UV) run vantage run hollow_cylinder --segmenters 2 --out $(OUT)/plan.json --plot $(OUT)/plan.png \
 		--audit-dir $(OUT)/audit --scene $(OUT)/scene.mcap \
 		--execute --order tsp --images $(OUT)/images --execution $(OUT)/execution.json
+	cp deploy/foxglove/vantage-layout.json $(OUT)/foxglove-layout.json
 
 # Everything, serially: the unit tests, the real clusters (marker `cluster`) and the slow ones.
 test: setup

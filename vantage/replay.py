@@ -12,7 +12,7 @@ import base64
 import hashlib
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -171,8 +171,16 @@ def _recorded_outputs(records: list[AuditRecord], job_id: str) -> dict[str, dict
     return outputs
 
 
-def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes | None]:
+def verify(
+    records: list[AuditRecord],
+    job_id: str,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> tuple[Verification, bytes | None]:
     """Re-run the recorded job task by task and compare every recorded result.
+
+    ``progress(task, done, total)`` hears of each task as it starts (``done`` of the ``total``
+    recorded results re-run so far), then ``("plan", total, total)``.
 
     Returns the verification and the recomputed plan file bytes.
     """
@@ -208,6 +216,8 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
                 )
         result.checked.append(task_id)
 
+    report = progress or (lambda task, done, total: None)
+    total = sum(1 for task in recorded if task.rsplit(":", 2)[1] != EXECUTE.name)
     pending = first_tasks(base)
     done: dict[tuple[str, int], Done] = {}
     while pending:  # the dispatcher's DAG, one task at a time, in the order it creates them
@@ -215,6 +225,7 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
         if stage == EXECUTE.name:  # driving the cell is not replayed: its input is the plan
             plan = blobs[inputs[Blob.PLAN]]
             continue
+        report(f"{stage}:{shard}", len(done), total)
         out = run_task(stage, shard, inputs, blobs.__getitem__)
         outputs = {name: put(data) for name, data in out.blobs.items()}
         check(f"{job_id}:{stage}:{shard}", outputs)
@@ -225,6 +236,7 @@ def verify(records: list[AuditRecord], job_id: str) -> tuple[Verification, bytes
             plan = blobs[step.result_sha]
     if plan is None:
         raise ValueError(f"replaying job {job_id} made no plan")
+    report("plan", len(done), total)
     _compare_plan_text(records, job_id, plan, result)
     return result, plan
 

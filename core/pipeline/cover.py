@@ -4,6 +4,7 @@ viewpoints (`core.viewpoints.coverage_plan`), one shard per region, joined by a 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,7 @@ from core.viewpoints.coverage_plan import (
     CoverPlan,
     CoverSettings,
     RegionCover,
+    StepCallback,
     merge_regions,
     plan_region,
     region_labels,
@@ -123,10 +125,11 @@ def cover_shard_stage(
     settings: PlanSettings,
     *,
     split: CoverSplit | None = None,
+    on_step: StepCallback | None = None,
 ) -> RegionCover:
     """Stage "cover", one shard: the views of region ``region`` (candidates, coverage matrix,
-    set cover and repair; `core.viewpoints.coverage_plan.plan_region`). ``split``, when
-    given, is `cover_split` of the same inputs."""
+    set cover and repair; `core.viewpoints.coverage_plan.plan_region`, which tells
+    ``on_step`` of each step). ``split``, when given, is `cover_split` of the same inputs."""
     if split is None:
         split = cover_split(mesh, sample, settings)
     mine = split.check_labels == region
@@ -141,6 +144,7 @@ def cover_shard_stage(
         caster,
         cover_settings(settings),
         seed=derive_seed(settings.seed, Seed.ANCHORS),
+        on_step=on_step,
     )
 
 
@@ -170,18 +174,40 @@ def cover_merge_stage(
     )
 
 
+def _step_reporter(
+    report: Callable[[str, int, int], None], region: int, count: int
+) -> StepCallback:
+    """The step callback of region ``region`` of ``count``, as pipeline progress."""
+    return lambda step: report(f"cover/{step}", region, count)
+
+
 def cover_stage(
     mesh: InspectionMesh,
     caster: RayCaster,
     sample: SurfaceSample,
     camera: CameraModel,
     settings: PlanSettings,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> CoverPlan:
     """Stage "cover" in process: every region shard in turn (their compiled kernels use every
-    core), then the merge; the cluster runs the same shards as tasks on many workers."""
+    core), then the merge; the cluster runs the same shards as tasks on many workers.
+
+    ``progress`` (the pipeline's callback) hears ``("cover", regions done, regions)`` as each
+    region finishes, and ``("cover/<step>", regions done, regions)`` as each step of a region
+    (`REGION_STEPS`) starts, then ``"cover/merge"``.
+    """
+    report = progress or (lambda stage, done, total: None)
     split = cover_split(mesh, sample, settings)
-    covers = [
-        cover_shard_stage(mesh, caster, sample, region, camera, settings, split=split)
-        for region in range(cover_region_count(mesh, settings))
-    ]
+    count = cover_region_count(mesh, settings)
+    covers: list[RegionCover] = []
+    for region in range(count):
+        on_step = _step_reporter(report, region, count)
+        covers.append(
+            cover_shard_stage(
+                mesh, caster, sample, region, camera, settings, split=split, on_step=on_step
+            )
+        )
+        report("cover", region + 1, count)
+    report("cover/merge", count, count)
     return cover_merge_stage(mesh, caster, sample, covers, camera, settings, check=split.check)

@@ -15,7 +15,7 @@ from common.mesh import InspectionMesh
 from common.models import Plan, PlanSettings
 from common.raycast import RayCaster
 from common.sampling import SurfaceSample
-from core.pipeline.cover import cover_sample_stage, cover_stage
+from core.pipeline.cover import cover_region_count, cover_sample_stage, cover_stage
 from core.pipeline.finish import Finished, Timer, finish_cover, finish_stage
 from core.pipeline.paper import fov_stage, planar_stage, sample_stage, views_stage
 from core.segmentation.fov import PatchSegmentation
@@ -30,7 +30,8 @@ STAGES = timed_steps("paper")
 #: Timed steps of the cover method, in order.
 COVER_STAGES = timed_steps("cover")
 
-Progress = Callable[[str, int, int], None]  # (stage, done, total)
+#: (stage, done, total); a step within a stage comes as ``"<stage>/<step>"`` (`cover_stage`).
+Progress = Callable[[str, int, int], None]
 
 
 @dataclass
@@ -78,7 +79,7 @@ def plan_part(
         progress(name, steps, steps)
 
     if settings.method == "cover":
-        return _plan_cover(mesh, camera, settings, software, stage, timings)
+        return _plan_cover(mesh, camera, settings, software, stage, timings, progress)
     return _plan_paper(mesh, camera, settings, software, stage, timings, progress)
 
 
@@ -89,13 +90,14 @@ def _plan_cover(
     software: str,
     stage: Timer,
     timings: dict[str, float],
+    progress: Progress,
 ) -> PlanRun:
-    """`plan_part` of the cover method."""
+    """`plan_part` of the cover method; the cover stage reports its regions and their steps."""
     with stage("sample"):
         sample = cover_sample_stage(mesh, camera, settings)
     caster = RayCaster.for_mesh(mesh)
-    with stage("cover"):
-        cover = cover_stage(mesh, caster, sample, camera, settings)
+    with stage("cover", cover_region_count(mesh, settings)):
+        cover = cover_stage(mesh, caster, sample, camera, settings, progress=progress)
     finished = finish_cover(
         mesh, caster, sample, cover, camera, settings, software=software, timer=stage
     )

@@ -31,7 +31,7 @@ planner's concern, and the planner does not know the fixture), and any dynamic e
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -314,6 +314,7 @@ class CollisionScene:
         *,
         setup_index: ArrayLike = 0,
         chunk: int = 2048,
+        progress: Callable[[int, int], None] | None = None,
     ) -> Clearances:
         """Collision state of joint configurations with the turntable at ``angle_rad``.
 
@@ -326,6 +327,8 @@ class CollisionScene:
             Index into ``seats`` of each configuration's setup, broadcast likewise. Default 0.
         chunk : int
             Configurations evaluated at once (bounds memory, not the result).
+        progress : callable, optional
+            Called as ``progress(done, total)`` (configurations) after each chunk.
 
         Returns
         -------
@@ -353,6 +356,8 @@ class CollisionScene:
             gaps = self._pair_clearances(flat[part], angle[part], setup[part])
             which[lo : lo + chunk] = np.argmin(gaps, axis=-1)
             best[lo : lo + chunk] = np.take_along_axis(gaps, which[lo : lo + chunk, None], -1)[:, 0]
+            if progress is not None:
+                progress(min(lo + chunk, len(flat)), len(flat))
         return Clearances(
             colliding=(best < self.margin_m).reshape(batch),
             pair=names[which].reshape(batch),

@@ -11,7 +11,7 @@ The camera cable is not modelled. Frames are those of :mod:`.cell`.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -139,6 +139,7 @@ def reachability(
     q_start: ArrayLike | None = None,
     *,
     collisions: CollisionScene | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Reach:
     """Setup, turntable angle and joint vector that reach every viewpoint of a plan.
 
@@ -166,6 +167,9 @@ def reachability(
     collisions : CollisionScene, optional
         The scene to check, built for this cell (``CollisionScene.for_cell``); default none:
         kinematic reach and joint limits only.
+    progress : callable, optional
+        Called as ``progress(done, total)`` as the arm poses (valid IK solutions) are checked
+        for collisions, chunk by chunk.
 
     Returns
     -------
@@ -184,18 +188,13 @@ def reachability(
     base_part = cell.fixture @ rot_z(np.asarray(angles))[None, :] @ seats[:, None]  # (S, A, 4, 4)
     flanges = base_part[:, :, None] @ _camera_poses(vps) @ rigid_inverse(cell.hand_eye)
     free, clearance, reasons = _collision_free(
-        inverse(flanges, cell.joint_limits), angles, collisions
+        inverse(flanges, cell.joint_limits), angles, collisions, progress
     )
     setup_index, angle_index = _first_feasible(free)
     order = np.array([v.order for v in vps], dtype=np.intp)
     q, sol_index = _chain(free, setup_index, angle_index, order, q_home)
 
-    rows = np.flatnonzero(angle_index >= 0)
-    at = (setup_index[rows], angle_index[rows], rows)
-    flange = np.full((len(vps), 4, 4), np.nan)
-    flange[rows] = flanges[at]
-    clearance_m = np.full(len(vps), np.nan)
-    clearance_m[rows] = clearance[(*at, sol_index[rows])]
+    flange, clearance_m = _chosen(flanges, clearance, setup_index, angle_index, sol_index)
     return Reach(
         viewpoint_ids=np.array([v.id for v in vps], dtype=np.intp),
         order=order,
@@ -212,6 +211,24 @@ def reachability(
         clearance_m=clearance_m,
         collisions_checked=collisions is not None,
     )
+
+
+def _chosen(
+    flanges: FloatArray,
+    clearance: FloatArray,
+    setup_index: NDArray[np.intp],
+    angle_index: NDArray[np.intp],
+    sol_index: NDArray[np.intp],
+) -> tuple[FloatArray, FloatArray]:
+    """Each viewpoint's flange pose (v, 4, 4) and clearance (v,) in its chosen setup, angle and
+    solution; NaN where it is not reached."""
+    rows = np.flatnonzero(angle_index >= 0)
+    at = (setup_index[rows], angle_index[rows], rows)
+    flange = np.full((flanges.shape[2], 4, 4), np.nan)
+    flange[rows] = flanges[at]
+    clearance_m = np.full(flanges.shape[2], np.nan)
+    clearance_m[rows] = clearance[(*at, sol_index[rows])]
+    return flange, clearance_m
 
 
 def _check_start_and_scene(
@@ -236,7 +253,10 @@ def _check_start_and_scene(
 
 
 def _collision_free(
-    sols: IKSolutions, angles: Sequence[float], collisions: CollisionScene | None
+    sols: IKSolutions,
+    angles: Sequence[float],
+    collisions: CollisionScene | None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[IKSolutions, FloatArray, NDArray[np.object_]]:
     """The solutions with ``valid`` narrowed to the collision-free ones, their clearances (m,
     NaN where not checked) and each pose's reason, ``"collision: <pair>"`` where every valid
@@ -246,7 +266,9 @@ def _collision_free(
     if collisions is None:
         return sols, clearance, reasons
     where = np.nonzero(sols.valid)
-    hit = collisions.check(sols.q[where], np.asarray(angles)[where[1]], setup_index=where[0])
+    hit = collisions.check(
+        sols.q[where], np.asarray(angles)[where[1]], setup_index=where[0], progress=progress
+    )
     clearance[where] = hit.clearance_m
     feasible = sols.valid.copy()
     feasible[where] = ~hit.colliding

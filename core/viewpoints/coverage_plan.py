@@ -25,6 +25,7 @@ covered by candidates anchored in it or within a footprint of it (`region_labels
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -59,14 +60,28 @@ if TYPE_CHECKING:
     from common.raycast import RayCaster
 
 __all__ = [
+    "REGION_STEPS",
     "CoverPlan",
     "CoverSettings",
     "RegionCover",
+    "StepCallback",
     "blind_mask",
     "merge_regions",
     "plan_region",
     "region_labels",
 ]
+
+
+#: The steps of `plan_region`, in order, as its ``on_step`` callback names them when each
+#: starts ("tilted candidates" only where some anchor gets tilted views).
+REGION_STEPS = ("candidates", "coverage matrix", "tilted candidates", "set cover", "repair")
+
+#: A callback told the name of each step (of `REGION_STEPS`) as it starts.
+StepCallback = Callable[[str], None]
+
+
+def _no_step(step: str) -> None:
+    """Step callback that does nothing."""
 
 
 @dataclass(frozen=True)
@@ -183,9 +198,10 @@ def plan_region(
     settings: CoverSettings,
     *,
     seed: int,
+    on_step: StepCallback | None = None,
 ) -> RegionCover:
     """Views that image every planning point of region ``region`` and the check points given
-    (those of the region).
+    (those of the region); ``on_step`` is told each step (`REGION_STEPS`) as it starts.
 
     Candidates look at anchors in the region or within a footprint of it, so views across the
     boundary compete too; the rows are the region's points only, so each shard covers its own
@@ -194,17 +210,19 @@ def plan_region(
     """
     from scipy.spatial import cKDTree
 
+    on_step = on_step or _no_step
     reach = footprint_radius_m(camera, settings.footprint)
     own = np.flatnonzero(labels == region)
     near = np.isfinite(cKDTree(points[own]).query(points, distance_upper_bound=reach)[0])
     anchors = anchor_points(points, settings.candidates.anchor_spacing_m, seed=seed)
     anchors = anchors[near[anchors]]
     cand, matrix = _candidates(
-        points, normals, own, anchors, labels[anchors] == region, camera, caster, settings
+        points, normals, own, anchors, labels[anchors] == region, camera, caster, settings, on_step
     )
     tilt = cand.poses.tilt_rad[cand.pose]
 
     # 2-3. set cover of the region's planning points
+    on_step("set cover")
     search_seed = derive_seed(seed, region)
     result = solve_cover(
         matrix,
@@ -217,6 +235,7 @@ def plan_region(
     )
 
     # 4. repair against the check sample
+    on_step("repair")
     cand, selected, repaired = _repair(
         cand,
         tilt,
@@ -366,9 +385,10 @@ def _candidates(
     camera: CameraModel,
     caster: RayCaster,
     settings: CoverSettings,
+    on_step: StepCallback = _no_step,
 ) -> tuple[Candidates, csc_matrix]:
     """The candidates at ``anchors`` and their coverage matrix over the planning points
-    ``rows``, with the planning margins.
+    ``rows``, with the planning margins; ``on_step`` is told of its steps as they start.
 
     Every anchor is looked at along its normal and, where the normals around it bend, along
     their mean within half a footprint and within a footprint (the bisector of an edge or a
@@ -380,6 +400,7 @@ def _candidates(
     footprint = settings.footprint
     planning, _ = _limits(settings)
     reach = footprint_radius_m(camera, footprint)
+    on_step("candidates")
     focus = {
         "max_incidence_rad": planning["max_incidence_rad"],
         "radius_m": camera.fov_radius_m - settings.fov_margin_m,
@@ -397,6 +418,7 @@ def _candidates(
         poses = poses.concat(along(points, normals, anchors[bent], mean[bent], camera))
     poses = refocus(poses, points, points, normals, camera, near=near, **focus)
     cand = candidate_views(poses, footprint, cs.rolls)
+    on_step("coverage matrix")
     matrix = coverage_matrix(cand, points, *target, camera, caster, near=near_rows, **planning)
 
     spread = normal_spread(points, normals, near, reach)
@@ -406,6 +428,7 @@ def _candidates(
     tilt_here = may_tilt & ((spread > math.radians(cs.spread_deg)) | (normal_seen < 0.6 * typical))
     if not (tilt_here.any() and cs.tilts_deg):
         return cand, matrix
+    on_step("tilted candidates")
     where = anchors[tilt_here]
     where = where[anchor_points(points[where], cs.tilt_spacing_m, seed=0)]
     tilted = poses_at(

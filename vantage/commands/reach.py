@@ -13,27 +13,57 @@ from common.models import Plan
 
 if TYPE_CHECKING:
     from common.mesh import InspectionMesh
+    from core.parts import PartSource
     from core.robot.cell import Cell
     from core.robot.reach import Reach
+    from vantage.progress import TaskShow
 
 __all__ = ["reach"]
 
 
 def reach(args: argparse.Namespace) -> int:
-    """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle times."""
-    from core.robot.collision import CollisionScene
-    from core.robot.reach import reachability
+    """``vantage reach``: reachability of a plan's viewpoints in a UR5e cell, and cycle times;
+    a progress bar on stderr says what is under way."""
+    from vantage.commands.plan_output import read_plan
+    from vantage.progress import task_progress
 
-    plan = Plan.model_validate_json(args.plan.read_text())
-    cell, mesh = _cell(args, plan)
-    scene = None if args.no_collision else CollisionScene.for_cell(cell, mesh)
-    found = reachability(cell, plan, collisions=scene)
-    result = _report(plan, cell, found, setup_change_s=args.setup_change_s)
+    with task_progress("reach") as show:
+        show(f"reading {args.plan.name} and the UR5e cell")
+        plan = read_plan(args.plan)
+        cell, found = _reach(args, plan, show)
+        show("ordering the reached viewpoints (shortest tour)")
+        result = _report(plan, cell, found, setup_change_s=args.setup_change_s)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        _print_report(result, found.unreachable_share, checked=scene is not None)
+        _print_report(result, found.unreachable_share, checked=found.collisions_checked)
     return 0
+
+
+def _reach(args: argparse.Namespace, plan: Plan, show: TaskShow) -> tuple[Cell, Reach]:
+    """The cell of the arguments and where it reaches the plan's viewpoints, telling ``show``
+    what is under way: the part and collision scene, then the arm poses' collision checks."""
+    from core.robot.collision import CollisionScene
+    from core.robot.reach import reachability
+
+    if args.flip or not args.no_collision:
+        show(f"loading the part {args.part or plan.part.name}")
+    cell, mesh = _cell(args, plan)
+    scene = None
+    if not args.no_collision:
+        show("building the collision scene (arm, camera, part, fixture, table)")
+        scene = CollisionScene.for_cell(cell, mesh)
+    stops = len(cell.turntable_angles_rad)
+    where = (
+        f"{len(plan.viewpoints)} viewpoints, {len(cell.setups)} setup(s), "
+        f"{stops} turntable stop{'s' if stops > 1 else ''}"
+    )
+    show(f"inverse kinematics ({where})")
+
+    def checking(done: int, total: int) -> None:
+        show(f"arm poses checked for collisions ({where})", done, total)
+
+    return cell, reachability(cell, plan, collisions=scene, progress=checking)
 
 
 def _cell(args: argparse.Namespace, plan: Plan) -> tuple[Cell, InspectionMesh | None]:
@@ -49,14 +79,33 @@ def _cell(args: argparse.Namespace, plan: Plan) -> tuple[Cell, InspectionMesh | 
     cell = Cell.with_turntable(args.turntable, fixture=fixture)
     mesh = None
     if args.flip or not args.no_collision:
-        from core.parts import load_source, part_source
+        from core.parts import load_source
 
-        part = args.part or plan.part.name
-        mesh = load_source(part_source(part, args.units), repair=bool(plan.part.repairs))
+        mesh = load_source(_part_source(args, plan), repair=bool(plan.part.repairs))
     if args.flip:
         assert mesh is not None
         cell = cell.with_flip(float(mesh.bounds[1, 2]))  # rests on the top of its mesh's box
     return cell, mesh
+
+
+def _part_source(args: argparse.Namespace, plan: Plan) -> PartSource:
+    """The part of ``--part``, else the plan's part by name; a plan of a mesh file needs
+    ``--part`` (the plan keeps the file's name, not its path)."""
+    from common.errors import MeshLoadError
+    from core.parts import part_source
+    from vantage.commands.errors import CommandError
+
+    try:
+        return part_source(args.part or plan.part.name, args.units)
+    except MeshLoadError as exc:
+        if args.part is not None or exc.problem != "missing":
+            raise
+        skip = "" if args.flip else ", or --no-collision"
+        raise CommandError(
+            f"the plan's part {plan.part.name!r} is not a bundled or generated part: pass "
+            f"--part with its mesh file (and --units {plan.part.units}){skip}",
+            usage=True,
+        ) from None
 
 
 def _report(plan: Plan, cell: Cell, reach: Reach, *, setup_change_s: float) -> dict[str, Any]:
