@@ -51,6 +51,9 @@ class ExecuteSettings(_Model):
     path_check: Literal["report", "refuse"] = "report"
     #: Side of the simulated image (px); the real ROI is larger, the field of view the same.
     image_px: Annotated[int, Field(ge=32, le=2048)] = 256
+    #: Write the viewpoint id, region and in-focus share into each saved image (a caption for a
+    #: person; the pose is in every PNG's metadata either way, and coverage uses the raw image).
+    overlay: bool = False
 
 
 class RobotCommand(_Model):

@@ -15,7 +15,7 @@ import hashlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -35,7 +35,7 @@ from core.robot.drivers import (
     Shot,
     TurntableDriver,
 )
-from core.robot.image_message import encode_png
+from core.robot.image_message import capture_text, encode_png, overlay
 from core.robot.lights import LedPattern
 from core.robot.motion import A_MAX, V_MAX
 from core.robot.program import Program, ProgramStep
@@ -123,6 +123,8 @@ class Executor:
         imaged: Imaged,
         on_step: Callable[[int, int], None] | None = None,
         shutting_down: threading.Event | None = None,
+        regions: Mapping[int, str] | None = None,
+        caption: bool = False,
     ) -> tuple[list[StepReport], dict[int, NDArray[np.int64]]]:
         """Drive every step not yet journalled; return all steps and the points each images.
 
@@ -132,6 +134,8 @@ class Executor:
             imaged: which verification points a capture shows in focus.
             on_step: called with (steps done, steps in all) after each step.
             shutting_down: checked between steps.
+            regions: each viewpoint's region, for the images' metadata and caption.
+            caption: write viewpoint, region and in-focus share into the saved images.
 
         Raises:
             ExecutionCancelledError: `cancel` was called.
@@ -164,7 +168,10 @@ class Executor:
                     f"the bridge is shutting down; the {len(reports)} steps before are "
                     "journalled and will not be repeated",
                 )
-            capture, points = self._run_step(job_id, program, step, imaged)
+            region = None if regions is None else regions.get(step.viewpoint_id)
+            capture, points = self._run_step(
+                job_id, program, step, imaged, region=region, caption=caption
+            )
             reports.append(_report(capture, resumed=False))
             covered[step.step] = points
             if on_step is not None:
@@ -172,7 +179,14 @@ class Executor:
         return reports, covered
 
     def _run_step(
-        self, job_id: str, program: Program, step: ProgramStep, imaged: Imaged
+        self,
+        job_id: str,
+        program: Program,
+        step: ProgramStep,
+        imaged: Imaged,
+        *,
+        region: str | None,
+        caption: bool,
     ) -> tuple[CaptureRecord, NDArray[np.int64]]:
         """(Setup,) turntable, lights, move, capture; write the image; journal the step."""
         if self.hw.fixture.setup() != step.setup:
@@ -199,7 +213,8 @@ class Executor:
             RobotCommand(job_id=job_id, step=step.step, command="capture", time_ns=time.time_ns())
         )
         shot = self.hw.camera.capture()
-        png = encode_png(shot.image)
+        in_focus = float(shot.geometry.in_focus.mean()) if shot.geometry is not None else 0.0
+        png = _saved_png(shot, step, in_focus, region, caption)
         name = f"step-{step.step:03d}-vp-{step.viewpoint_id:03d}.png"
         path = self.images_dir / job_id / name
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -211,7 +226,6 @@ class Executor:
         tmp.replace(path)  # a journalled step always has its whole image
         points = imaged(shot, step)
         h, w = shot.image.shape
-        in_focus = float(shot.geometry.in_focus.mean()) if shot.geometry is not None else 0.0
         capture = CaptureRecord(
             job_id=job_id,
             step=step.step,
@@ -298,6 +312,29 @@ class Executor:
                 raise ExecutionCancelledError(job_id, step, "the job was cancelled; arm stopped")
             if arrived:
                 return
+
+
+def _saved_png(
+    shot: Shot, step: ProgramStep, in_focus: float, region: str | None, caption: bool
+) -> bytes:
+    """The PNG written for a capture: its pose as metadata, with ``caption`` a caption on a
+    copy of the image (the shot itself, which coverage reads, is left as captured)."""
+    image = shot.image
+    if caption:
+        lines = [
+            f"vp {step.viewpoint_id}" + (f" ({region})" if region else ""),
+            f"step {step.step}",
+            f"in focus {100 * in_focus:.0f} %",
+        ]
+        image = overlay(image, lines)
+    text = capture_text(
+        step.camera_in_part,
+        viewpoint_id=step.viewpoint_id,
+        step=step.step,
+        region=region,
+        in_focus_share=in_focus,
+    )
+    return encode_png(image, text=text)
 
 
 def _done(_: None) -> bool:

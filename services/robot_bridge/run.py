@@ -100,6 +100,8 @@ def execute_job(
         imaged=imaged,
         on_step=progress,
         shutting_down=shutting_down,
+        regions={v.id: v.region for v in plan.viewpoints},
+        caption=settings.overlay,
     )
     seen = np.zeros(len(sample), dtype=bool)
     for ids in covered.values():

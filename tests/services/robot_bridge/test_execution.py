@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import json
 import math
 import threading
 from pathlib import Path
@@ -16,6 +18,7 @@ from common.models import Viewpoint
 from common.raycast import RayCaster
 from core.robot.cell import HOME_Q, Cell, camera_pose
 from core.robot.drivers import Shot
+from core.robot.image_message import png_text
 from core.robot.program import Program, ProgramStep
 from core.robot.reach import reachability
 from core.shapes import hollow_cylinder
@@ -130,6 +133,39 @@ def test_a_program_runs_and_a_second_run_repeats_nothing(part, tmp_path: Path) -
     assert all(r.resumed for r in reports) and again.messages == []
     assert again.hardware.robot.moving_s == 0.0  # type: ignore[attr-defined]
     assert all(np.array_equal(covered[s], covered_again[s]) for s in covered)
+
+
+def test_every_saved_image_carries_its_pose_and_a_caption_only_when_asked(
+    part, tmp_path: Path
+) -> None:
+    from PIL import Image
+
+    cell = Cell()
+    program = _program(part, _outer_wall_views(2), cell)
+    pixels = {}
+    for caption in (False, True):
+        run = _Cell(part, tmp_path / str(caption), speedup=math.inf, cell=cell)
+        run.run(program, regions={0: "front", 1: "left"}, caption=caption)
+        for capture, png in run.images:
+            step = program.steps[capture.step]
+            saved = (tmp_path / str(caption) / "images" / "job-1" / capture.image).read_bytes()
+            assert saved == png  # the bus gets the saved image
+            text = png_text(saved)
+            pose = json.loads(text["vantage:pose"])
+            np.testing.assert_allclose(pose["camera_in_part"], step.camera_in_part)
+            np.testing.assert_allclose(pose["position_m"], capture.position)
+            np.testing.assert_allclose(pose["up"], capture.up)
+            assert text["vantage:viewpoint_id"] == str(step.viewpoint_id)
+            assert text["vantage:region"] == ("front", "left")[step.viewpoint_id]
+            assert float(text["vantage:in_focus_share"]) == pytest.approx(
+                capture.in_focus_share, abs=1e-6
+            )
+            pixels[caption, capture.step] = np.asarray(Image.open(io.BytesIO(saved)))
+        run.journal.close()
+    for s in (0, 1):
+        differ = np.argwhere(pixels[False, s] != pixels[True, s])
+        assert len(differ) > 0  # the caption is drawn on the saved image only when asked
+        assert differ[:, 0].max() < pixels[False, s].shape[0] // 2  # in its corner
 
 
 def test_shutdown_stops_between_steps_and_the_rest_resumes(part, tmp_path: Path) -> None:
