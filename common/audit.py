@@ -2,7 +2,10 @@
 
 One shared recorder sits in the bus's send and receive paths (`common.bus.Bus`), so queries
 and replies are recorded too, not only publications. Each wire message type has a fixed topic
-(``vantage.submit``, ``vantage.lease.reply``, ...); job ids travel in the payloads. Payloads are
+(``vantage.submit``, ``vantage.lease.reply``, ...), and its sent and received copies are on
+distinct MCAP topics (``vantage.submit.sent``, ``vantage.submit.received``) so a viewer such as
+Foxglove keeps them apart; `read_audit` gives the message's topic and the direction apart.
+Job ids travel in the payloads. Payloads are
 recorded byte for byte as they crossed the wire (JSON), under the pydantic model's JSON Schema.
 A request and its reply share the MCAP sequence number, so they can be paired later. The robot
 bridge's traffic (``robot/<cell>/<channel>``) goes to ``vantage.robot.<channel>``: commands,
@@ -283,7 +286,7 @@ class AuditRecorder:
         ident = (topic, direction, schema_name)  # e.g. a complete is answered two ways
         if ident not in self._channels:
             self._channels[ident] = self._writer.register_channel(
-                topic=topic,
+                topic=f"{topic}.{direction}",
                 message_encoding="json",
                 schema_id=self._schemas[schema_name],
                 metadata={"direction": direction},
@@ -379,13 +382,14 @@ def read_audit(
                         f"is not JSON: the file was altered"
                     ) from exc
                 origin = ":".join(meta.get(k, "?") for k in ("service", "pid", "started_ns"))
+                direction = channel.metadata.get("direction", "?")
                 records.append(
                     AuditRecord(
                         str(path),
                         meta.get("service", "?"),
                         origin,
-                        channel.topic,
-                        channel.metadata.get("direction", "?"),
+                        channel.topic.removesuffix(f".{direction}"),
+                        direction,
                         record.sequence,
                         record.log_time,
                         payload,

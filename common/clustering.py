@@ -1,4 +1,5 @@
-"""Seeded K-means (k-means++ initialisation, Lloyd iterations) and its feature scaling.
+"""Seeded K-means, by scikit-learn's ``KMeans`` (k-means++ initialisation), and its feature
+scaling.
 
 Shared by both segmentation stages, occlusion splitting and region clustering."""
 

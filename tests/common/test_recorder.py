@@ -107,6 +107,10 @@ def test_every_message_type_round_trips_with_its_schema(tmp_path: Path) -> None:
     schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
     assert schemas["SubmitRequest"] == wire.SubmitRequest.model_json_schema()
     assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+    channel_topics = {c.topic for c in summary.channels.values()}
+    # the sent and the received copy of a message sit on topics of their own
+    assert {"vantage.blob.sent", "vantage.blob.received"} <= channel_topics
+    assert "vantage.submit.sent" in channel_topics and "vantage.submit" not in channel_topics
 
 
 def test_a_writer_killed_mid_run_loses_at_most_the_flush_window(tmp_path: Path) -> None:

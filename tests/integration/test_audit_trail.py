@@ -74,7 +74,8 @@ def _rewrite(source: Path, target: Path, job: str) -> None:
                 )
             data = message.data
             body = json.loads(data)
-            if channel.topic == "vantage.complete" and body.get("task_id") == f"{job}:finish:0":
+            complete = channel.topic in ("vantage.complete.sent", "vantage.complete.received")
+            if complete and body.get("task_id") == f"{job}:finish:0":
                 text = base64.b64decode(body["inline"]["plan"]).decode()
                 coverage = json.loads(text)["metrics"]["coverage"]
                 text = text.replace(f'"coverage": {coverage}', f'"coverage": {coverage + 1e-6}')
