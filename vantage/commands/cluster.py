@@ -15,7 +15,7 @@ from common.models import Plan
 from common.wire import ResultReply
 from vantage.commands.jobs import submit_and_wait, write_execution
 from vantage.commands.plan_output import write_plan
-from vantage.options import bus_config
+from vantage.options import bus_config, plan_settings
 
 if TYPE_CHECKING:
     from vantage.cluster import GroupSpec
@@ -162,6 +162,15 @@ def up(args: argparse.Namespace) -> int:
     return 0
 
 
+def _note_compile(args: argparse.Namespace) -> None:
+    """Say so when the local workers will compile the cover method's kernels first: they run
+    from this source tree, so its numba cache tells."""
+    from vantage.progress import COMPILE_NOTE, kernels_cold
+
+    if not args.quiet and plan_settings(args).method == "cover" and kernels_cold():
+        print(f"the workers are {COMPILE_NOTE}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     """``vantage run``: plan a part on a local cluster started for it, and stop the cluster."""
     from vantage.cluster import LocalCluster, free_port
@@ -180,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
         _check_group(spec)
         stack.enter_context(LocalCluster(spec))
         bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
+        _note_compile(args)
         result = submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
         captures = []
         if result.execution_json is not None:
