@@ -27,9 +27,8 @@ def reach(args: argparse.Namespace) -> int:
     from vantage.commands.plan_output import read_plan
     from vantage.progress import task_progress
 
+    plan = read_plan(args.plan)  # a wrong file is said before any progress display
     with task_progress("reach") as show:
-        show(f"reading {args.plan.name} and the UR5e cell")
-        plan = read_plan(args.plan)
         cell, found = _reach(args, plan, show)
         show("ordering the reached viewpoints (shortest tour)")
         result = _report(plan, cell, found, setup_change_s=args.setup_change_s)
