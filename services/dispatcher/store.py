@@ -2,14 +2,19 @@
 
 Every method is one transaction, so a dispatcher killed at any point restarts into a state
 where each task is pending, leased (until its lease expires), done, failed or dead — never half
-of two. Time comes in as ``now_ns`` so that tests can drive it. The job DAG (which task follows
-which) lives in `services.dispatcher.dag`; this module only stores and fences.
+of two. Durability contract: a method that changes state returns only after its commit is on
+stable storage (``synchronous=FULL``: the WAL is fsync'd at every commit), so whatever the
+dispatcher acknowledges after it (submit, complete, cancel, …) survives an OS crash or power
+loss. One store owns its data directory (`sqlite_file.lock_directory`) and refuses a damaged
+database at start. Time comes in as ``now_ns`` so that tests can drive it. The job DAG (which
+task follows which) lives in `services.dispatcher.dag`; this module only stores and fences.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import random
 import sqlite3
 import threading
@@ -18,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.errors import VantageError
 from services.dispatcher import dag
 from services.dispatcher.retry import RetryPolicy
+from services.dispatcher.sqlite_file import StoreError, lock_directory, open_database
 
 __all__ = ["Outcome", "Store", "StoreError", "TaskRow"]
 
@@ -87,44 +92,6 @@ class Outcome:
     new_tasks: int = 0
 
 
-class StoreError(VantageError):
-    """Raised when the queue's database cannot be created or opened in its data directory."""
-
-    def __init__(self, data_dir: Path, detail: str, fix: str) -> None:
-        self.data_dir = data_dir
-        self.detail = detail
-        self.fix = fix
-        super().__init__(f"the job queue in {data_dir}: {detail}; {fix}")
-
-
-def _open(data_dir: Path, path: Path) -> sqlite3.Connection:
-    """The queue's database at ``path``, created with its tables if new; `StoreError` when the
-    directory cannot hold it (not writable, not a directory) or the file is not a queue."""
-    other = "or give the dispatcher another data directory"
-    try:
-        data_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        fix = f"fix the path {other}"
-        raise StoreError(data_dir, f"cannot create it ({exc.strerror})", fix) from None
-    try:
-        db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
-        try:
-            db.row_factory = sqlite3.Row
-            db.execute("PRAGMA journal_mode=WAL")
-            db.execute("PRAGMA synchronous=NORMAL")
-            db.executescript(_SCHEMA)
-        except sqlite3.DatabaseError:
-            db.close()
-            raise
-        return db
-    except sqlite3.DatabaseError as exc:
-        if isinstance(exc, sqlite3.OperationalError):  # the file system refuses
-            fix = f"make it writable for this user {other}"
-            raise StoreError(data_dir, f"cannot write {path.name} ({exc})", fix) from None
-        fix = f"move {path.name} out of the way (its jobs are lost) {other}"
-        raise StoreError(data_dir, f"{path.name} is not a queue database ({exc})", fix) from None
-
-
 class Store:
     """The queue's tables in one SQLite file under ``data_dir``; thread-safe."""
 
@@ -135,11 +102,18 @@ class Store:
         self.policy = policy or RetryPolicy()
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
-        self._db = _open(Path(data_dir), self.path)
+        self._owner = lock_directory(Path(data_dir), self.path.name)
+        try:
+            self._db = open_database(Path(data_dir), self.path, _SCHEMA)
+        except BaseException:
+            os.close(self._owner)
+            raise
 
     def close(self) -> None:
+        """Close the database, then give up the data directory to the next dispatcher."""
         with self._lock:
             self._db.close()
+            os.close(self._owner)
 
     # -- blobs -------------------------------------------------------------------------------
 

@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import pytest
+
 from services.dispatcher.retry import RetryPolicy
-from services.dispatcher.store import Store
+from services.dispatcher.store import Store, StoreError
+
+ROOT = Path(__file__).resolve().parents[3]
 
 TTL = 10**9
 
@@ -57,3 +67,78 @@ def test_a_late_answer_is_refused_and_tasks_of_ended_jobs_never_run_again(
     other = store.lease(("fov",), "w", TTL, now_ns=12 + 2 * TTL)
     assert other is None  # cancelled with its job, requeued never
     assert set(store.task_counts(job)["fov"]) == {"cancelled"}
+
+
+@pytest.fixture(scope="module")
+def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The data directory of a closed store with 300 jobs and their blobs (7.6 MB), as a
+    dispatcher leaves it."""
+    data_dir = tmp_path_factory.mktemp("filled")
+    store = Store(data_dir)
+    rng = random.Random(0)
+    for i in range(300):
+        request, mesh = rng.randbytes(2_000), rng.randbytes(20_000)
+        base = {"request": store.put_blob(request), "mesh": store.put_blob(mesh)}
+        store.submit(None, "part", base, now_ns=i)
+    store.close()
+    return data_dir
+
+
+@pytest.mark.slow
+def test_a_damaged_copy_of_a_real_store_is_refused_naming_the_directory(
+    filled: Path, tmp_path: Path
+) -> None:
+    original = filled / "queue.sqlite3"
+    damaged = tmp_path / "copy"
+    damaged.mkdir()
+    shutil.copy(original, damaged / "queue.sqlite3")
+    with (damaged / "queue.sqlite3").open("r+b") as f:
+        f.seek(original.stat().st_size // 2)
+        f.write(random.Random(1).randbytes(32 * 1024))  # 32 KB in the middle
+    with pytest.raises(StoreError) as refused:
+        Store(damaged)
+    message = str(refused.value)
+    assert message.startswith(
+        f"the job queue in {damaged}: queue.sqlite3 is damaged (quick_check: "
+    )
+    assert "restore queue.sqlite3 from a backup" in message
+    Store(filled).close()  # the undamaged original still opens
+
+
+@pytest.mark.slow
+def test_the_start_check_of_a_store_with_hundreds_of_jobs_is_cheap(filled: Path) -> None:
+    start = time.perf_counter()
+    Store(filled).close()  # lock, open and quick_check
+    assert time.perf_counter() - start < 0.5  # measured: about 6 ms for 300 jobs (7.6 MB)
+
+
+_HOLD = """
+import sys
+from services.dispatcher.store import Store
+store = Store(sys.argv[1])
+print("open", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_a_second_process_is_refused_the_directory_until_the_first_dies(tmp_path: Path) -> None:
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD, str(tmp_path)],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "open\n"
+        with pytest.raises(StoreError) as refused:
+            Store(tmp_path)
+        assert str(refused.value) == (
+            f"the job queue in {tmp_path}: another dispatcher (pid {holder.pid}) is using it; "
+            "stop that one first or give the dispatcher another data directory"
+        )
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    Store(tmp_path).close()  # the kernel dropped the dead holder's lock
+    Store(tmp_path).close()  # and close() gives it back
