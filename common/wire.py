@@ -235,6 +235,10 @@ class ErrorReply(Message):
         "refused",
         "lease_lost",
         "internal",
+        #: An idempotency key that already names a job submitted with a different request.
+        "conflict",
+        #: A job whose estimated work exceeds the dispatcher's admission limits.
+        "over_limit",
     ]
     message: str
 

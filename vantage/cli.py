@@ -18,6 +18,7 @@ from common.bus import DEFAULT_ENDPOINT
 from common.paths import state_home
 from common.version import __version__
 from common.worker import WorkerConfig
+from core.admission import AdmissionLimits
 from services.dispatcher.retry import RetryPolicy
 from services.dispatcher.service import DispatcherConfig
 from services.robot_bridge.worker import BridgeConfig
@@ -146,6 +147,22 @@ def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
         RetryPolicy,
         "max_attempts",
         "attempts before a task is dead-lettered, the first run included (default: {default})",
+    )
+    add_field_option(
+        disp,
+        "--max-sample-points",
+        AdmissionLimits,
+        "max_sample_points",
+        "refuse a job whose largest sample (part area × density) exceeds this many points "
+        "(default: {default})",
+    )
+    add_field_option(
+        disp,
+        "--max-viewpoints",
+        AdmissionLimits,
+        "max_viewpoints",
+        "refuse a job whose part needs at least this many views (area over one view's "
+        "footprint) (default: {default})",
     )
     disp.add_argument("--audit-dir", type=Path, help=_AUDIT_HELP)
 

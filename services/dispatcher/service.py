@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import base64
 import binascii
+import json
 import logging
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from common.bus import Bus, BusConfig, open_bus, reply
+from common.errors import VantageError
 from common.jobs import job_request_blobs
 from common.wire import (
     MAX_MESSAGE_BYTES,
@@ -45,12 +47,16 @@ from common.wire import (
     WireError,
     decode,
 )
+from core.admission import AdmissionLimits, estimate_work, over_limit, part_area_mm2
 from services.dispatcher.retry import RetryPolicy
 from services.dispatcher.store import Outcome, Store
 
 __all__ = ["Dispatcher", "DispatcherConfig", "main"]
 
 log = logging.getLogger("vantage.dispatcher")
+
+#: Accepted completes and fails remembered by lease id, so a retry gets the same reply.
+ANSWERS_KEPT = 4096
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,8 @@ class DispatcherConfig:
     policy: RetryPolicy = field(default_factory=RetryPolicy)
     #: Where the MCAP audit trail of this dispatcher goes; None records nothing.
     audit_dir: Path | None = None
+    #: The most work one job may ask for; a bigger one is refused at submit (`over_limit`).
+    limits: AdmissionLimits = field(default_factory=AdmissionLimits)
 
     def __post_init__(self) -> None:
         if self.lease_ttl_s <= 4 * self.tick_s:
@@ -93,6 +101,8 @@ class Dispatcher:
         self._ttl_ns = int(config.lease_ttl_s * 1e9)
         self._waiters: deque[_Waiter] = deque()
         self._lock = threading.RLock()
+        #: lease id -> (reply, monotonic time) of accepted completes and fails, newest last
+        self._answered: OrderedDict[str, tuple[Message, float]] = OrderedDict()
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="dispatcher-tick", daemon=True)
 
@@ -173,12 +183,43 @@ class Dispatcher:
             raise WireError(
                 ErrorReply(error="malformed", message=f"mesh_base64 is not valid base64: {exc}")
             ) from exc
+        self._admit(request, blobs["mesh"])
         base = {name: self.store.put_blob(data) for name, data in blobs.items()}
         job_id, duplicate, outcome = self.store.submit(
             request.idempotency_key, request.part_name, base, time.time_ns()
         )
+        if duplicate:
+            self._same_request(request, job_id, base)
         self._publish(outcome)
         return SubmitReply(job_id=job_id, duplicate=duplicate)
+
+    def _admit(self, request: SubmitRequest, mesh: bytes) -> None:
+        """Refuse a job whose estimated work exceeds the limits (`over_limit`, the estimate and
+        the limit named). A mesh that cannot be read is admitted: its job fails naming it."""
+        try:
+            area_mm2 = part_area_mm2(mesh, request.file_name, request.units)
+        except (VantageError, OSError, ValueError) as exc:
+            log.debug("no work estimate for %s: %s", request.file_name, exc)
+            return
+        why = over_limit(
+            estimate_work(area_mm2, request.camera, request.settings), self.config.limits
+        )
+        if why is not None:
+            raise WireError(ErrorReply(error="over_limit", message=f"{request.file_name}: {why}"))
+
+    def _same_request(self, request: SubmitRequest, job_id: str, base: dict[str, str]) -> None:
+        """Refuse an idempotency key reused with another request (`conflict`, naming the job
+        it already names); the request and mesh blobs are content hashes, so equal is same."""
+        job = self.store.job(job_id)
+        if job is not None and json.loads(job["base_blobs"]) != base:
+            raise WireError(
+                ErrorReply(
+                    error="conflict",
+                    message=f"idempotency key {request.idempotency_key!r} already names job "
+                    f"{job_id} ({job['part_name']}), submitted with a different request: use a "
+                    f"new key for a new request",
+                )
+            )
 
     def _lease_query(self, query: Any) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -271,7 +312,25 @@ class Dispatcher:
         except Exception:  # keep serving; the lease TTL still takes the tasks back
             log.exception("releasing departed worker %s failed", worker)
 
+    def _once(self, lease_id: str, answer: Callable[[], Message]) -> Message:
+        """Accept a complete or fail once per lease: a retry whose first reply was lost gets
+        that reply again (with the same next lease, while it can still hold) not lease_lost."""
+        with self._lock:
+            if lease_id in self._answered:
+                kept, at = self._answered[lease_id]
+                stale = time.monotonic() - at > self.config.lease_ttl_s / 2
+                return LeaseReply() if stale and isinstance(kept, LeaseReply) else kept
+            answered = answer()
+            if not isinstance(answered, ErrorReply):
+                self._answered[lease_id] = (answered, time.monotonic())
+                while len(self._answered) > ANSWERS_KEPT:
+                    self._answered.popitem(last=False)
+            return answered
+
     def _complete(self, request: CompleteRequest) -> Message:
+        return self._once(request.lease_id, lambda: self._record_complete(request))
+
+    def _record_complete(self, request: CompleteRequest) -> Message:
         outputs = dict(request.outputs)
         for name, text in request.inline.items():
             try:
@@ -292,6 +351,9 @@ class Dispatcher:
         return Ack()
 
     def _fail(self, request: FailRequest) -> Message:
+        return self._once(request.lease_id, lambda: self._record_fail(request))
+
+    def _record_fail(self, request: FailRequest) -> Message:
         error = f"{request.error_type}: {request.message}"
         outcome = self.store.fail(
             request.lease_id, request.task_id, error, request.retryable, time.time_ns()

@@ -33,6 +33,7 @@ def router(args: argparse.Namespace) -> int:
 
 def dispatcher(args: argparse.Namespace) -> int:
     """``vantage dispatcher``: the job queue until Ctrl-C."""
+    from core.admission import AdmissionLimits
     from services.dispatcher.retry import RetryPolicy
     from services.dispatcher.service import DispatcherConfig, main
 
@@ -43,6 +44,7 @@ def dispatcher(args: argparse.Namespace) -> int:
             lease_ttl_s=args.lease_ttl_s,
             policy=RetryPolicy(max_attempts=args.max_attempts),
             audit_dir=args.audit_dir,
+            limits=AdmissionLimits(args.max_sample_points, args.max_viewpoints),
         )
     )
 

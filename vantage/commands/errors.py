@@ -23,7 +23,14 @@ USAGE = 2
 _SETTINGS = {"PlanSettings", "ExecuteSettings"}
 
 #: Refusals of the cluster that are about the request itself, not the cluster.
-_USAGE_REFUSALS = {"malformed", "too_large", "unknown_version", "not_found"}
+_USAGE_REFUSALS = {
+    "malformed",
+    "too_large",
+    "unknown_version",
+    "not_found",
+    "conflict",
+    "over_limit",
+}
 
 
 class CommandError(VantageError):
