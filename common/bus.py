@@ -206,8 +206,10 @@ class Bus:
                     if self.recorder:
                         self.recorder.record(key, data, "received", reply=True, sequence=seq)
                     return data
+                # zenoh's own error, not a service's: a service was there but did not answer
+                # in time ("Timeout"), a loss of the transport rather than a refusal
                 assert error is not None  # a reply holds either a sample or an error
-                raise WireError(ErrorReply(error="internal", message=error.payload.to_string()))
+                raise NoReplyError(key, timeout_s)
             if time.monotonic() + 0.1 >= deadline:
                 raise NoReplyError(key, timeout_s)
             time.sleep(0.1)

@@ -3,7 +3,9 @@
 A worker pulls work with a long-polled lease query, so any number of workers share a queue
 without a broker. While it computes, a thread heartbeats its lease. On SIGTERM it stops leasing,
 finishes (and heartbeats) what it holds, then closes its session. Blobs it fetched are cached,
-so a worker reads the mesh and sample of a job once however many shards it runs.
+so a worker reads the mesh and sample of a job once however many shards it runs. A finished
+result is kept: its complete is sent again under the same lease, with backoff, until the
+dispatcher accepts it or refuses it for good; lost transport is counted apart from task errors.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import base64
 import logging
 import os
+import random
 import socket
 import threading
 import time
@@ -18,7 +21,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from common.bus import Bus, BusConfig, NoReplyError, open_bus
 from common.errors import VantageError
@@ -37,9 +40,37 @@ from common.wire import (
     WireError,
 )
 
-__all__ = ["TaskResult", "Worker", "WorkerConfig", "default_worker_id", "run_worker"]
+__all__ = [
+    "FINAL_ERRORS",
+    "TaskResult",
+    "Worker",
+    "WorkerConfig",
+    "WorkerCounts",
+    "default_worker_id",
+    "run_worker",
+]
 
 log = logging.getLogger("vantage.worker")
+
+R = TypeVar("R")
+
+#: Error codes after which sending the same answer again cannot help: the lease is gone
+#: (`lease_lost`: taken back, or already recorded), the task is gone (`not_found`), the
+#: dispatcher refused it on purpose (`refused`, `conflict`, `over_limit`), or it rejects these
+#: very bytes (`malformed`, `too_large`, `unknown_version`). Any other code (`internal`: the
+#: dispatcher failed while handling it, e.g. its storage) may go through later, same lease.
+FINAL_ERRORS = frozenset(
+    {
+        "lease_lost",
+        "not_found",
+        "refused",
+        "malformed",
+        "too_large",
+        "unknown_version",
+        "conflict",
+        "over_limit",
+    }
+)
 
 
 class TaskResult(Protocol):
@@ -75,6 +106,28 @@ class WorkerConfig:
     heartbeat_s: float = 1.0
     #: Where the MCAP audit trail of this worker goes; None records nothing.
     audit_dir: Path | None = None
+    #: How long one complete, fail or blob put waits for the dispatcher's reply (s).
+    answer_timeout_s: float = 5.0
+    #: How long a finished task's answer is retried before the lease is left to expire (s).
+    answer_give_up_s: float = 600.0
+
+
+def _backoff(attempt: int) -> float:
+    """Seconds before retry ``attempt`` (0, 1, ...): exponential, capped at 5 s, jittered so
+    the workers of a cluster do not all answer a returning dispatcher at once."""
+    return min(0.25 * 2**attempt, 5.0) * random.uniform(0.5, 1.0)
+
+
+@dataclass
+class WorkerCounts:
+    """What went wrong, by whose fault: task errors are the work's, the others are not."""
+
+    tasks: int = 0
+    task_errors: int = 0
+    #: Requests that met no reply (router restart, dispatcher frozen or down).
+    transport_losses: int = 0
+    #: Retryable error replies of the dispatcher itself (``internal``).
+    dispatcher_errors: int = 0
 
 
 class _BlobCache:
@@ -112,6 +165,7 @@ class Worker:
         self._cache = _BlobCache(config.cache_bytes)
         self._held: dict[str, float] = {}  # lease id -> heartbeat interval (s)
         self._held_lock = threading.Lock()
+        self.counts = WorkerCounts()
 
     def stop(self) -> None:
         """Stop leasing; the task in hand is finished first."""
@@ -139,6 +193,8 @@ class Worker:
                         timeout_s=self.config.wait_ms / 1000 + 5,
                     ).task
                 except (NoReplyError, WireError) as exc:
+                    if isinstance(exc, NoReplyError):
+                        self.counts.transport_losses += 1
                     log.warning("lease failed (%s); retrying", exc)
                     self._stopping.wait(0.5)
                     continue
@@ -147,12 +203,23 @@ class Worker:
         self._stopping.set()
         self._done.set()
         beat.join()
+        c = self.counts
+        log.info(
+            "worker %s done: %d tasks, %d task errors; not the tasks' fault: %d transport "
+            "losses, %d dispatcher errors",
+            self.worker_id,
+            c.tasks,
+            c.task_errors,
+            c.transport_losses,
+            c.dispatcher_errors,
+        )
 
     def _run_one(self, task: TaskLease) -> TaskLease | None:
         """Run one task and answer for it; return the next task if the answer brought one."""
         with self._held_lock:
             self._held[task.lease_id] = min(self.config.heartbeat_s, task.ttl_ms / 4000)
         answer: Ack | LeaseReply | None = None
+        self.counts.tasks += 1
         try:
             try:
                 if self.config.task_delay_ms:
@@ -160,7 +227,7 @@ class Worker:
                 result = self.compute(task, self._fetch)
                 small = {n: d for n, d in result.blobs.items() if len(d) <= INLINE_BLOB_BYTES}
                 outputs = {
-                    name: self._put_blob(data)
+                    name: self._put_blob(data, task.task_id)
                     for name, data in result.blobs.items()
                     if name not in small
                 }
@@ -189,6 +256,7 @@ class Worker:
 
     def _report_failure(self, task: TaskLease, exc: Exception, *, retryable: bool) -> None:
         """Tell the dispatcher a task failed, and whether another attempt may help."""
+        self.counts.task_errors += 1
         failure = FailRequest(
             lease_id=task.lease_id,
             task_id=task.task_id,
@@ -204,20 +272,66 @@ class Worker:
         message: CompleteRequest | FailRequest,
         reply_model: type[Ack] | type[LeaseReply],
     ) -> Ack | LeaseReply | None:
-        """Send a complete/fail, retrying while the dispatcher is unreachable; None if refused."""
-        for attempt in range(20):
-            try:
-                return self.bus.request(key, message, reply_model, timeout_s=5.0)
-            except WireError as exc:  # refused: the lease was lost, someone else has it
-                log.warning("%s refused: %s", message.task_id, exc.reply.message)
-                return None
-            except NoReplyError:
-                time.sleep(min(0.25 * 2**attempt, 2.0))
-        log.error("gave up answering for %s: dispatcher unreachable", message.task_id)
+        """Send a complete/fail under its lease until accepted; None if refused for good (or
+        given up on: the lease TTL then takes the task back)."""
+        what = "complete" if isinstance(message, CompleteRequest) else "fail"
+        losses = self.counts.transport_losses
+        try:
+            return self._persist(
+                what,
+                message.task_id,
+                lambda: self.bus.request(
+                    key, message, reply_model, timeout_s=self.config.answer_timeout_s
+                ),
+            )
+        except WireError as exc:  # a final refusal: someone else has the lease, or it is done
+            log.warning("%s %s refused (%s): %s", what, message.task_id, *_said(exc))
+            if self.counts.transport_losses > losses:
+                log.info(
+                    "%s %s: a try whose reply was lost may have been recorded",
+                    what,
+                    message.task_id,
+                )
+        except NoReplyError as exc:
+            log.error("gave up answering for %s: %s", message.task_id, exc)
         return None
 
+    def _persist(self, what: str, about: str, send: Callable[[], R]) -> R:
+        """Call ``send`` (``what`` for task or blob ``about``) until it succeeds, retrying lost
+        replies and non-final error replies with backoff; raise a final refusal, or the last
+        error once ``answer_give_up_s`` has passed."""
+        give_up = time.monotonic() + self.config.answer_give_up_s
+        attempt = 0
+        while True:
+            try:
+                return send()
+            except WireError as exc:
+                if exc.reply.error in FINAL_ERRORS or time.monotonic() >= give_up:
+                    raise
+                self.counts.dispatcher_errors += 1
+                cause = f"dispatcher error ({exc})"
+            except NoReplyError as exc:
+                if time.monotonic() >= give_up:
+                    raise
+                self.counts.transport_losses += 1
+                cause = f"transport lost ({exc})"
+            delay = _backoff(attempt)
+            log.warning(
+                "%s for %s: %s; retry %d in %.1f s under the same lease (transport losses %d)",
+                what,
+                about,
+                cause,
+                attempt + 1,
+                delay,
+                self.counts.transport_losses,
+            )
+            time.sleep(delay)
+            attempt += 1
+
     def _fetch(self, sha: str) -> bytes:
-        return self._cache.get(sha, self._load_blob)
+        """A blob by hash; one that met no reply is fetched again (the transport's fault, not
+        the task's), a missing one raises."""
+        return self._cache.get(sha, lambda s: self._persist("fetch", s, lambda: self._load_blob(s)))
 
     def _load_blob(self, sha: str) -> bytes:
         data = self.bus.request_raw(self.keys.blob(sha), b"", timeout_s=30.0)
@@ -227,8 +341,13 @@ class Worker:
             raise WireError(ErrorReply.model_validate_json(data))
         return data
 
-    def _put_blob(self, data: bytes) -> str:
-        return self.bus.request(self.keys.blob_put, data, BlobPutReply, timeout_s=30.0).sha256
+    def _put_blob(self, data: bytes, task_id: str) -> str:
+        """Store an output blob at the dispatcher, retried like an answer (it is one's part)."""
+        return self._persist(
+            "blob put",
+            task_id,
+            lambda: self.bus.request(self.keys.blob_put, data, BlobPutReply, timeout_s=30.0),
+        ).sha256
 
     def _heartbeat_loop(self) -> None:
         # runs until the main loop is over, so a task leased while draining still heartbeats
@@ -245,6 +364,11 @@ class Worker:
                     log.exception("heartbeat failed")
             # beat as often as the tightest lease needs; idle, just watch for new leases
             self._done.wait(min(held.values(), default=0.05))
+
+
+def _said(exc: WireError) -> tuple[str, str]:
+    """An error reply's code and message, for the log."""
+    return exc.reply.error, exc.reply.message
 
 
 def _unbound(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
