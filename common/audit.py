@@ -11,8 +11,11 @@ A request and its reply share the MCAP sequence number, so they can be paired la
 bridge's traffic (``robot/<cell>/<channel>``) goes to ``vantage.robot.<channel>``: commands,
 acknowledgements and capture metadata under their models' schemas, images and camera poses as
 `foxglove.CompressedImage` and `foxglove.FrameTransform`, so Foxglove shows them. Blob bytes
-are recorded once per file, then referred to by SHA-256. Chunks are flushed at least every
-``flush_s`` seconds and every ``flush_every`` messages, so a SIGKILL loses at most that window.
+are recorded once per file, then referred to by SHA-256. A payload that is not a JSON object
+(or is over the wire's size limit) is recorded as *rejected* on ``vantage.rejected``: its key,
+size, SHA-256 and first 4 KiB, with the reason, so no input can make the trail unreadable.
+Chunks are flushed at least every ``flush_s`` seconds and every ``flush_every`` messages, so a
+SIGKILL loses at most that window.
 """
 
 from __future__ import annotations
@@ -38,7 +41,15 @@ from pydantic import BaseModel
 from common import execution, wire
 from common.errors import VantageError
 
-__all__ = ["AuditRecord", "AuditRecorder", "read_audit", "recover", "topic_for"]
+__all__ = [
+    "HEAD_BYTES",
+    "REJECTED_TOPIC",
+    "AuditRecord",
+    "AuditRecorder",
+    "read_audit",
+    "recover",
+    "topic_for",
+]
 
 Direction = Literal["sent", "received"]
 
@@ -80,6 +91,33 @@ _BLOB_SCHEMA = {
 }
 
 
+#: Requests that carry no body (an empty payload): recorded as ``{}`` under this schema.
+_EMPTY_REQUESTS = {"dead-letters": "DeadLettersRequest"}
+#: Topic of the payloads that did not parse as their key's message.
+REJECTED_TOPIC = "vantage.rejected"
+#: How many leading bytes of a rejected payload are kept.
+HEAD_BYTES = 4096
+_CAPTURED = {
+    "key": {"type": "string"},
+    "size": {"type": "integer", "description": "bytes of the whole payload"},
+    "sha256": {"type": "string", "description": "of the whole payload"},
+    "head": {"type": "string", "description": "the first bytes, as text or hex"},
+    "head_encoding": {"enum": ["text", "hex"]},
+}
+_REJECTED_SCHEMA = {
+    "title": "Rejected",
+    "type": "object",
+    "properties": {
+        **_CAPTURED,
+        "topic": {"type": "string", "description": "where it would have been recorded"},
+        "expected": {"type": "string", "description": "the schema it failed to parse as"},
+        "reason": {"type": "string"},
+    },
+    "required": ["key", "size", "sha256", "head", "head_encoding", "reason"],
+}
+_CAPTURED_SCHEMA = {"title": "Captured", "type": "object", "properties": _CAPTURED}
+
+
 def _verb(key: str) -> str:
     """The operation a key names: ``vantage/<ns>/<verb>[/...]``."""
     parts = key.split("/")
@@ -116,11 +154,62 @@ def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[
     else:
         model = (_REPLIES if reply else _REQUESTS).get(verb)
         topic = f"vantage.{verb}" + (".reply" if reply else "")
+    if model is None and not reply and verb in _EMPTY_REQUESTS:
+        return topic, _EMPTY_REQUESTS[verb], {"title": _EMPTY_REQUESTS[verb], "type": "object"}
     if model is None:
         return topic, "Bytes", {"title": "Bytes"}
     if verb == "complete" and not payload.startswith(b'{"v":1,"task"'):
         model = wire.Ack  # a complete without "next" is answered with an Ack
     return topic, model.__name__, _schema(model)
+
+
+def _parse(payload: bytes) -> dict[str, Any] | str:
+    """``payload`` as a JSON object, or why it cannot be recorded as a JSON message."""
+    if len(payload) > wire.MAX_MESSAGE_BYTES:
+        return f"over the {wire.MAX_MESSAGE_BYTES}-byte message limit"
+    try:
+        body = json.loads(payload)
+    except ValueError as exc:  # UnicodeDecodeError included
+        return f"not JSON ({exc})"
+    if not isinstance(body, dict):
+        return f"not a JSON object (a JSON {type(body).__name__})"
+    return body
+
+
+def _captured(key: str, payload: bytes) -> dict[str, Any]:
+    """The key, size, SHA-256 and first `HEAD_BYTES` of a payload that is not recorded whole."""
+    head = payload[:HEAD_BYTES]
+    try:
+        text, encoding = head.decode(), "text"
+    except UnicodeDecodeError:
+        text, encoding = head.hex(), "hex"
+    sha = hashlib.sha256(payload).hexdigest()
+    return {
+        "key": key,
+        "size": len(payload),
+        "sha256": sha,
+        "head": text,
+        "head_encoding": encoding,
+    }
+
+
+def _as_recorded(
+    key: str, payload: bytes, found: tuple[str, str, dict[str, Any]]
+) -> tuple[str, str, dict[str, Any], bytes]:
+    """Topic, schema and bytes to record: an empty request as ``{}``, a payload that does not
+    parse as its schema as a `Rejected` record (one of a ``Bytes`` topic keeps its topic, as
+    `Captured`), else as is."""
+    topic, name, schema = found
+    if not payload and name in _EMPTY_REQUESTS.values():
+        return topic, name, schema, b"{}"
+    parsed = _parse(payload)
+    if not isinstance(parsed, str):
+        return topic, name, schema, payload
+    body = _captured(key, payload)
+    if name == "Bytes":
+        return topic, "Captured", _CAPTURED_SCHEMA, json.dumps(body).encode()
+    body.update(topic=topic, expected=name, reason=parsed)
+    return REJECTED_TOPIC, "Rejected", _REJECTED_SCHEMA, json.dumps(body).encode()
 
 
 @functools.cache
@@ -246,7 +335,11 @@ class AuditRecorder:
         publish_time_ns: int | None = None,
     ) -> int:
         """Record one payload crossing ``key``; returns its sequence number."""
-        topic, schema_name, schema = topic_for(key, payload, reply=reply)
+        found = topic_for(key, payload, reply=reply)
+        if found[0] == "vantage.blob":
+            topic, schema_name, schema = found
+        else:
+            topic, schema_name, schema, payload = _as_recorded(key, payload, found)
         seq = self.next_sequence() if sequence is None else sequence
         now = time.time_ns()
         with self._lock:
@@ -329,12 +422,17 @@ class AuditRecord:
     log_time_ns: int
     payload: dict[str, Any]
 
+    @property
+    def rejected(self) -> bool:
+        """A payload that did not parse as its key's message (see `REJECTED_TOPIC`)."""
+        return self.topic == REJECTED_TOPIC
+
 
 def _scan(path: str | Path) -> Iterator[Any]:
     """Every record of an MCAP file in file order, CRCs checked; stops with `CutError` at a
     truncation (the writer was killed), raises ``ValueError`` on anything else wrong."""
     from mcap.exceptions import EndOfFile, McapError
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import CRCValidationError, StreamReader
 
     with open(path, "rb") as stream:
         reader = StreamReader(stream, validate_crcs=True, record_size_limit=None)
@@ -342,6 +440,8 @@ def _scan(path: str | Path) -> Iterator[Any]:
             yield from reader.records
         except (EOFError, EndOfFile) as exc:
             raise CutError("end of file inside a record") from exc
+        except CRCValidationError as exc:
+            raise ValueError(f"{path}: a CRC check failed: the file was altered ({exc})") from exc
         except (McapError, ValueError, struct.error) as exc:
             raise ValueError(
                 f"{path}: not a valid audit log ({type(exc).__name__}: {exc})"
@@ -359,7 +459,8 @@ def read_audit(
 
     A file whose writer was killed is read up to its last complete chunk (unless
     ``allow_unfinished`` is False). A corrupt or tampered file (bad CRC, bad record) raises
-    ``ValueError`` naming the file.
+    ``ValueError`` naming the file. A message that is not a JSON object in a file whose CRCs
+    match (an older recorder's rejected payload) is read as a rejected record.
     """
     from mcap.records import Channel, Message, Metadata
 
@@ -373,34 +474,34 @@ def read_audit(
             elif isinstance(record, Channel):
                 channels[record.id] = record
             elif isinstance(record, Message):
-                channel = channels[record.channel_id]
-                try:
-                    payload = json.loads(record.data)
-                except ValueError as exc:
-                    raise ValueError(
-                        f"{path}: message {record.sequence} on {channel.topic} "
-                        f"is not JSON: the file was altered"
-                    ) from exc
-                origin = ":".join(meta.get(k, "?") for k in ("service", "pid", "started_ns"))
-                direction = channel.metadata.get("direction", "?")
-                records.append(
-                    AuditRecord(
-                        str(path),
-                        meta.get("service", "?"),
-                        origin,
-                        channel.topic.removesuffix(f".{direction}"),
-                        direction,
-                        record.sequence,
-                        record.log_time,
-                        payload,
-                    )
-                )
+                records.append(_decoded(path, meta, channels[record.channel_id], record))
     except CutError as cut:
         if not allow_unfinished:
             raise ValueError(
                 f"{path}: unfinished (cut at {cut}); run vantage audit recover on it"
             ) from None
     return meta, records
+
+
+def _decoded(path: str | Path, meta: dict[str, str], channel: Any, message: Any) -> AuditRecord:
+    """One message as an `AuditRecord`; one that is not a JSON object as a rejected record."""
+    direction = channel.metadata.get("direction", "?")
+    topic = channel.topic.removesuffix(f".{direction}")
+    payload = _parse(message.data)
+    if isinstance(payload, str):
+        reason = f"{payload}, recorded whole by an older recorder"
+        payload = {**_captured(topic, message.data), "topic": topic, "reason": reason}
+        topic = REJECTED_TOPIC
+    return AuditRecord(
+        str(path),
+        meta.get("service", "?"),
+        ":".join(meta.get(k, "?") for k in ("service", "pid", "started_ns")),
+        topic,
+        direction,
+        message.sequence,
+        message.log_time,
+        payload,
+    )
 
 
 def recover(source: str | Path, target: str | Path) -> int:

@@ -162,7 +162,7 @@ def test_a_flipped_byte_is_detected(tmp_path: Path) -> None:
     data[at + 6] = ord("9")
     tampered = tmp_path / "tampered.mcap"
     tampered.write_bytes(bytes(data))
-    with pytest.raises(ValueError, match=r"tampered\.mcap"):
+    with pytest.raises(ValueError, match=r"tampered\.mcap: a CRC check failed"):
         read_audit(tampered)
 
 
@@ -256,3 +256,120 @@ def test_robot_traffic_is_recorded_under_its_models_and_the_foxglove_schemas(
         schema = json.loads(foxglove_schema(f"foxglove.{name}"))
         assert schemas[f"foxglove.{name}"] == schema
         jsonschema.validate(payload, schema)
+
+
+def _summary_schemas(path: Path) -> dict[str, dict]:  # type: ignore[type-arg]
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    return {s.name: json.loads(s.data) for s in summary.schemas.values()}
+
+
+def test_a_payload_that_does_not_parse_is_recorded_rejected_capped_with_its_hash(
+    tmp_path: Path,
+) -> None:
+    import hashlib
+
+    from common.audit import HEAD_BYTES, REJECTED_TOPIC
+
+    bad = b"{not json"
+    binary = b"\xff\xfe" + os.urandom(5_000_000)  # large and not UTF-8: its head kept as hex
+    huge = b'{"v":1,"job_id":"' + b"x" * wire.MAX_MESSAGE_BYTES + b'"}'  # JSON, over the limit
+    recorder = AuditRecorder(tmp_path, "unit")
+    for payload in (bad, binary, huge, b"[1, 2]"):
+        recorder.record("vantage/ns/submit", payload, "received")
+    recorder.record("vantage/ns/status", wire.StatusRequest(job_id="j1").to_bytes(), "received")
+    recorder.close()
+    assert recorder.path.stat().st_size < 100_000  # nothing recorded whole
+    _, records = read_audit(recorder.path, allow_unfinished=False)
+    assert [r.rejected for r in records] == [True, True, True, True, False]
+    assert all(r.topic == REJECTED_TOPIC for r in records[:4])
+    first, large, over, array = (r.payload for r in records[:4])
+    assert first["head"] == "{not json" and first["head_encoding"] == "text"
+    assert first["reason"].startswith("not JSON") and first["expected"] == "SubmitRequest"
+    assert first["key"] == "vantage/ns/submit" and first["topic"] == "vantage.submit"
+    assert large["size"] == len(binary)
+    assert large["sha256"] == hashlib.sha256(binary).hexdigest()
+    assert bytes.fromhex(large["head"]) == binary[:HEAD_BYTES]
+    assert large["head_encoding"] == "hex"
+    assert over["size"] == len(huge) and over["sha256"] == hashlib.sha256(huge).hexdigest()
+    assert "message limit" in over["reason"] and len(over["head"]) == HEAD_BYTES
+    assert "not a JSON object" in array["reason"]
+    assert records[4].payload == {"v": 1, "job_id": "j1"}
+    assert _summary_schemas(recorder.path)["Rejected"]["title"] == "Rejected"
+
+
+def test_the_empty_dead_letters_request_is_recorded_as_an_empty_message(tmp_path: Path) -> None:
+    recorder = AuditRecorder(tmp_path, "unit")
+    seq = recorder.record("vantage/ns/dead-letters", b"", "sent")
+    reply = wire.DeadLettersReply(dead=()).to_bytes()
+    recorder.record("vantage/ns/dead-letters", reply, "received", reply=True, sequence=seq)
+    recorder.close()
+    _, records = read_audit(recorder.path, allow_unfinished=False)
+    assert [(r.topic, r.payload, r.rejected) for r in records] == [
+        ("vantage.dead-letters", {}, False),
+        ("vantage.dead-letters.reply", json.loads(reply), False),
+    ]
+    assert "DeadLettersRequest" in _summary_schemas(recorder.path)
+
+
+def _old_style_file(path: Path) -> None:
+    """An audit file as recorders before rejection existed wrote it: ``{not json`` recorded
+    whole on the submit topic, between two valid messages, all CRCs valid."""
+    from mcap.writer import CompressionType, Writer
+
+    with open(path, "wb") as out:
+        writer = Writer(out, compression=CompressionType.NONE)
+        writer.start(profile="vantage", library="old")
+        writer.add_metadata("vantage", {"service": "dispatcher", "pid": "1", "started_ns": "1"})
+        schema = writer.register_schema("Bytes", "jsonschema", b'{"title":"Bytes"}')
+        submit = writer.register_channel(
+            "vantage.submit.received", "json", schema, {"direction": "received"}
+        )
+        status = writer.register_channel(
+            "vantage.status.received", "json", schema, {"direction": "received"}
+        )
+        ok = wire.StatusRequest(job_id="j1").to_bytes()
+        for number, (channel, data) in enumerate(((status, ok), (submit, b"{not json"))):
+            writer.add_message(channel, number + 1, data, number + 1, number + 1)
+        writer.finish()
+
+
+def test_an_old_files_non_json_message_reads_as_rejected_and_recovers(tmp_path: Path) -> None:
+    old = tmp_path / "old.mcap"
+    _old_style_file(old)
+    _, records = read_audit(old, allow_unfinished=False)
+    assert [r.rejected for r in records] == [False, True]
+    assert records[1].payload["topic"] == "vantage.submit"
+    assert records[1].payload["head"] == "{not json" and records[1].direction == "received"
+    assert "older recorder" in records[1].payload["reason"]
+    fixed = tmp_path / "fixed.mcap"
+    assert recover(old, fixed) == 2
+    assert [r.payload for r in read_audit(fixed, allow_unfinished=False)[1]] == [
+        r.payload for r in records
+    ]
+    data = bytearray(old.read_bytes())
+    data[data.find(b"{not json") + 1] = ord("N")  # a changed byte is tampering: the CRC says so
+    (tmp_path / "tampered.mcap").write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="CRC check failed: the file was altered"):
+        read_audit(tmp_path / "tampered.mcap")
+
+
+def test_an_unfinished_file_with_rejected_records_recovers(tmp_path: Path) -> None:
+    recorder = AuditRecorder(tmp_path, "unit", flush_every=1)
+    recorder.record("vantage/ns/submit", b"{not json", "received")
+    recorder.record("vantage/ns/dead-letters", b"", "received")
+    recorder.record("vantage/ns/status", wire.StatusRequest(job_id="j1").to_bytes(), "received")
+    unfinished = tmp_path / "copy" / "unfinished.mcap"
+    unfinished.parent.mkdir()
+    unfinished.write_bytes(recorder.path.read_bytes())  # as a SIGKILL would leave it
+    recorder.close()
+    fixed = tmp_path / "fixed.mcap"
+    assert recover(unfinished, fixed) == 3
+    _, records = read_audit(fixed, allow_unfinished=False)
+    assert [(r.topic, r.rejected) for r in records] == [
+        ("vantage.rejected", True),
+        ("vantage.dead-letters", False),
+        ("vantage.status", False),
+    ]

@@ -81,6 +81,9 @@ def replay(args: argparse.Namespace) -> int:
             result, _ = verify(records, args.job, progress=step)
         except ValueError as exc:
             raise CommandError(str(exc)) from exc
+    rejected = sum(r.rejected for r in records)
+    if rejected:
+        print(f"skipped {rejected} rejected messages (vantage audit timeline lists them)")
     for line in result.differences:
         print(f"DIFFERS  {line}")
     print(

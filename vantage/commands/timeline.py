@@ -16,7 +16,14 @@ if TYPE_CHECKING:
     from common.audit import AuditRecord
     from vantage.replay import TimelineRow
 
-__all__ = ["JobSummary", "StageSummary", "job_summaries", "stage_summaries", "timeline"]
+__all__ = [
+    "JobSummary",
+    "StageSummary",
+    "job_summaries",
+    "rejected_lines",
+    "stage_summaries",
+    "timeline",
+]
 
 #: The events that end a job (or, for ``redriven``, start it again), and the state each leaves.
 _ENDS = {
@@ -63,6 +70,8 @@ def timeline(args: argparse.Namespace, records: list[AuditRecord]) -> int:
             print(json.dumps([asdict(j) for j in jobs], indent=2))
         else:
             print(_job_lines(jobs) if jobs else "no jobs in these files")
+            for line in rejected_lines(records):
+                print(line)
         return 0
     try:
         rows = job_timeline(records, args.job)
@@ -108,6 +117,20 @@ def _summary(job: str, events: list[dict[str, Any]], replied_ns: int | None) -> 
     took = (last - start) / 1e9 if start is not None and last is not None else None
     part = (submitted or {}).get("detail") or "?"
     return JobSummary(job, part, start, state, took)
+
+
+def rejected_lines(records: list[AuditRecord]) -> list[str]:
+    """One line per payload recorded as rejected (it did not parse as its key's message)."""
+    lines = []
+    for r in records:
+        if r.rejected:
+            p = r.payload
+            where = p.get("key") or p.get("topic") or "?"
+            lines.append(
+                f"rejected: {where} ({r.direction}) from {r.service}, "
+                f"{p.get('size', '?')} bytes, {p.get('reason', '?')}"
+            )
+    return lines
 
 
 def stage_summaries(rows: list[TimelineRow]) -> list[StageSummary]:
