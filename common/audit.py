@@ -163,10 +163,12 @@ def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[
     return topic, model.__name__, _schema(model)
 
 
-def _parse(payload: bytes) -> dict[str, Any] | str:
-    """``payload`` as a JSON object, or why it cannot be recorded as a JSON message."""
-    if len(payload) > wire.MAX_MESSAGE_BYTES:
-        return f"over the {wire.MAX_MESSAGE_BYTES}-byte message limit"
+def _parse(payload: bytes, *, limit: int | None = wire.MAX_MESSAGE_BYTES) -> dict[str, Any] | str:
+    """``payload`` as a JSON object, or why it cannot be recorded as a JSON message (over
+    ``limit`` bytes, when one is given: the reader gives none, since a recorded blob's hex is
+    twice the blob's size)."""
+    if limit is not None and len(payload) > limit:
+        return f"over the {limit}-byte message limit"
     try:
         body = json.loads(payload)
     except ValueError as exc:  # UnicodeDecodeError included
@@ -181,8 +183,11 @@ def _captured(key: str, payload: bytes) -> dict[str, Any]:
     head = payload[:HEAD_BYTES]
     try:
         text, encoding = head.decode(), "text"
-    except UnicodeDecodeError:
-        text, encoding = head.hex(), "hex"
+    except UnicodeDecodeError as exc:
+        if len(payload) > HEAD_BYTES and exc.start >= len(head) - 3:  # the cap cut a character
+            text, encoding = head[: exc.start].decode(), "text"
+        else:
+            text, encoding = head.hex(), "hex"
     sha = hashlib.sha256(payload).hexdigest()
     return {
         "key": key,
@@ -487,7 +492,7 @@ def _decoded(path: str | Path, meta: dict[str, str], channel: Any, message: Any)
     """One message as an `AuditRecord`; one that is not a JSON object as a rejected record."""
     direction = channel.metadata.get("direction", "?")
     topic = channel.topic.removesuffix(f".{direction}")
-    payload = _parse(message.data)
+    payload = _parse(message.data, limit=None)
     if isinstance(payload, str):
         reason = f"{payload}, recorded whole by an older recorder"
         payload = {**_captured(topic, message.data), "topic": topic, "reason": reason}

@@ -244,6 +244,10 @@ class Worker:
                     ),
                     LeaseReply if more is not None else Ack,
                 )
+            except NoReplyError as exc:  # a blob put or fetch gave up: not the task's fault
+                log.error(
+                    "gave up on %s: %s; its lease lapses and it is requeued", task.task_id, exc
+                )
             except VantageError as exc:
                 self._report_failure(task, exc, retryable=exc.retryable)
             except Exception as exc:  # an unexpected error is worth another attempt
@@ -284,8 +288,9 @@ class Worker:
                     key, message, reply_model, timeout_s=self.config.answer_timeout_s
                 ),
             )
-        except WireError as exc:  # a final refusal: someone else has the lease, or it is done
-            log.warning("%s %s refused (%s): %s", what, message.task_id, *_said(exc))
+        except WireError as exc:  # a final refusal, or an error that outlasted the give-up time
+            final = "refused" if exc.reply.error in FINAL_ERRORS else "given up on"
+            log.warning("%s %s %s (%s): %s", what, message.task_id, final, *_said(exc))
             if self.counts.transport_losses > losses:
                 log.info(
                     "%s %s: a try whose reply was lost may have been recorded",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import hashlib
 import json
 import logging
 import threading
@@ -183,12 +184,16 @@ class Dispatcher:
             raise WireError(
                 ErrorReply(error="malformed", message=f"mesh_base64 is not valid base64: {exc}")
             ) from exc
+        key = request.idempotency_key
+        known = None if key is None else self.store.job_with_key(key)
+        if known is not None:  # checked before admission and before any blob is stored
+            shas = {name: hashlib.sha256(data).hexdigest() for name, data in blobs.items()}
+            self._same_request(request, known, shas)
+            return SubmitReply(job_id=known, duplicate=True)
         self._admit(request, blobs["mesh"])
         base = {name: self.store.put_blob(data) for name, data in blobs.items()}
-        job_id, duplicate, outcome = self.store.submit(
-            request.idempotency_key, request.part_name, base, time.time_ns()
-        )
-        if duplicate:
+        job_id, duplicate, outcome = self.store.submit(key, request.part_name, base, time.time_ns())
+        if duplicate:  # a submit with the same key came first, between the check and here
             self._same_request(request, job_id, base)
         self._publish(outcome)
         return SubmitReply(job_id=job_id, duplicate=duplicate)

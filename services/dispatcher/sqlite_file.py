@@ -52,8 +52,12 @@ def lock_directory(data_dir: Path, db_name: str) -> int:
         os.close(fd)
         detail = f"another dispatcher (pid {holder}) is using it"
         raise StoreError(data_dir, detail, f"stop that one first {_OTHER}") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    except OSError:
+        os.close(fd)  # the lock goes with it
+        raise
     return fd
 
 

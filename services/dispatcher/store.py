@@ -113,7 +113,9 @@ class Store:
         """Close the database, then give up the data directory to the next dispatcher."""
         with self._lock:
             self._db.close()
-            os.close(self._owner)
+            if self._owner >= 0:  # a second close must not close someone else's descriptor
+                os.close(self._owner)
+                self._owner = -1
 
     # -- blobs -------------------------------------------------------------------------------
 
@@ -150,6 +152,12 @@ class Store:
                 self._insert_task(db, job_id, stage, shard, inputs)
             event = {"job_id": job_id, "kind": "submitted", "detail": part_name}
             return job_id, False, Outcome(True, events=(event,), new_tasks=1)
+
+    def job_with_key(self, idem_key: str) -> str | None:
+        """The job an idempotency key already names, if any."""
+        with self._lock:
+            row = self._db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
+        return None if row is None else str(row["id"])
 
     def job(self, job_id: str) -> dict[str, Any] | None:
         with self._lock:
@@ -525,7 +533,15 @@ class _Transaction:
         return self._db
 
     def __exit__(self, exc_type: object, *_: object) -> None:
-        self._db.execute("ROLLBACK" if exc_type else "COMMIT")
+        if exc_type:
+            self._db.execute("ROLLBACK")
+            return
+        try:
+            self._db.execute("COMMIT")
+        except sqlite3.Error:  # e.g. the fsync failed: leave no transaction open behind it
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+            raise
 
 
 def _row(r: sqlite3.Row) -> TaskRow:

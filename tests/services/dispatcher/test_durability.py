@@ -68,7 +68,8 @@ def test_submit_complete_and_cancel_sync_before_they_return(tmp_path: Path) -> N
         text=True,
         timeout=60,
     )
-    if done.returncode != 0 and "ptrace" in done.stderr:
+    cannot = ("ptrace", "invalid system call")  # no tracing here, or an older strace
+    if done.returncode != 0 and any(why in done.stderr for why in cannot):
         pytest.skip(f"strace cannot trace here: {done.stderr.strip()}")
     assert done.returncode == 0, done.stderr
     counts = _syncs_between_marks(trace.read_text())

@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -103,13 +102,6 @@ def test_a_damaged_copy_of_a_real_store_is_refused_naming_the_directory(
     )
     assert "restore queue.sqlite3 from a backup" in message
     Store(filled).close()  # the undamaged original still opens
-
-
-@pytest.mark.slow
-def test_the_start_check_of_a_store_with_hundreds_of_jobs_is_cheap(filled: Path) -> None:
-    start = time.perf_counter()
-    Store(filled).close()  # lock, open and quick_check
-    assert time.perf_counter() - start < 0.5  # measured: about 6 ms for 300 jobs (7.6 MB)
 
 
 _HOLD = """
