@@ -40,6 +40,7 @@ from pydantic import BaseModel
 
 from common import execution, wire
 from common.errors import VantageError
+from common.identity import sender
 
 __all__ = [
     "HEAD_BYTES",
@@ -138,7 +139,8 @@ def topic_for(key: str, payload: bytes, *, reply: bool) -> tuple[str, str, dict[
     """Topic, schema name and JSON Schema for a payload crossing ``key``."""
     verb = _verb(key)
     if verb == "robot" and not reply:
-        channel = key.split("/")[-1]
+        parts = key.split("/")  # vantage/<ns>/robot/<cell>/<channel>/<sender>
+        channel = parts[4] if len(parts) > 4 else parts[-1]
         topic = f"vantage.robot.{channel}"
         if channel in _ROBOT:
             return topic, _ROBOT[channel].__name__, _schema(_ROBOT[channel])
@@ -283,6 +285,9 @@ class AuditRecorder:
             "started_ns": str(time.time_ns()),
         }
         self._rotate_bytes, self._rotate_s = rotate_bytes, rotate_s
+        #: Whether the bus recorded authenticates senders (TLS and the router's access
+        #: control), so the identity a key names is who sent it; the bus sets it.
+        self.authenticated = False
         self._lock = threading.Lock()
         self._sequence = itertools.count(1)
         self._flush_every = flush_every
@@ -311,7 +316,7 @@ class AuditRecorder:
         self._writer.add_metadata("vantage", {**self._meta, "file_index": str(len(self.paths) - 1)})
         self._opened = time.monotonic()
         self._schemas: dict[str, int] = {}
-        self._channels: dict[tuple[str, str, str], int] = {}
+        self._channels: dict[tuple[str, str, str, str], int] = {}
         self._blobs: set[str] = set()
         self._pending = 0
 
@@ -353,7 +358,7 @@ class AuditRecorder:
             self._maybe_rotate()
             if topic == "vantage.blob":
                 payload = self._blob_record(key, payload)
-            channel = self._channel(topic, schema_name, schema, direction, key)
+            channel = self._channel(topic, schema_name, schema, direction, sender(key))
             self._writer.add_message(
                 channel,
                 log_time=now,
@@ -375,19 +380,30 @@ class AuditRecorder:
         return json.dumps(body).encode()
 
     def _channel(
-        self, topic: str, schema_name: str, schema: dict[str, Any], direction: Direction, key: str
+        self,
+        topic: str,
+        schema_name: str,
+        schema: dict[str, Any],
+        direction: Direction,
+        identity: str,
     ) -> int:
+        """The channel of one topic, direction, schema and identity (the key's sender chunk:
+        who sent a request or an event, whom a reply answers)."""
         if schema_name not in self._schemas:
             self._schemas[schema_name] = self._writer.register_schema(
                 name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
             )
-        ident = (topic, direction, schema_name)  # e.g. a complete is answered two ways
+        ident = (topic, direction, schema_name, identity)  # a complete is answered two ways
         if ident not in self._channels:
             self._channels[ident] = self._writer.register_channel(
                 topic=f"{topic}.{direction}",
                 message_encoding="json",
                 schema_id=self._schemas[schema_name],
-                metadata={"direction": direction},
+                metadata={
+                    "direction": direction,
+                    "identity": identity,
+                    "authenticated": str(self.authenticated).lower(),
+                },
             )
         return self._channels[ident]
 
@@ -426,6 +442,10 @@ class AuditRecord:
     sequence: int
     log_time_ns: int
     payload: dict[str, Any]
+    #: Who sent the request or event, or whom the reply answers: the identity its key names.
+    identity: str = "?"
+    #: Whether the router authenticated that identity (a secure cluster); else it is claimed.
+    authenticated: bool = False
 
     @property
     def rejected(self) -> bool:
@@ -506,6 +526,8 @@ def _decoded(path: str | Path, meta: dict[str, str], channel: Any, message: Any)
         message.sequence,
         message.log_time,
         payload,
+        channel.metadata.get("identity", "?"),
+        channel.metadata.get("authenticated") == "true",
     )
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from common.errors import VantageError
+from common.identity import ANONYMOUS
 from common.wire import ErrorReply, Message, WireError
 
 if TYPE_CHECKING:
@@ -23,17 +24,21 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "DEFAULT_SECURE_ENDPOINT",
     "Bus",
     "BusConfig",
     "BusError",
     "Keys",
     "NoReplyError",
     "NoRouterError",
+    "TlsFiles",
     "open_bus",
     "reply",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The local router's endpoint on a secure cluster (mutual TLS, `vantage certs`).
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 
 M = TypeVar("M", bound=Message)
 
@@ -79,6 +84,15 @@ def _zenoh_detail(exc: Exception) -> str:
 
 
 @dataclass(frozen=True)
+class TlsFiles:
+    """PEM files of one process's TLS identity: the cluster's CA, its certificate and key."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+
+@dataclass(frozen=True)
 class BusConfig:
     """How a process joins the bus."""
 
@@ -88,6 +102,17 @@ class BusConfig:
     listen: tuple[str, ...] = ()
     #: A zenoh JSON5 config file; when given, endpoints above are applied on top of it.
     config_file: Path | None = None
+    #: The name this process sends under: its certificate's common name when ``tls`` is given.
+    identity: str = ANONYMOUS
+    #: Mutual TLS on every link (the endpoints are then ``tls/...``); None is plain TCP.
+    tls: TlsFiles | None = None
+    #: A router's zenoh ``access_control`` section (`common.acl`); None allows everything.
+    access_control: dict[str, Any] | None = None
+
+    @property
+    def secure(self) -> bool:
+        """Whether links are mutually authenticated, so a key's sender chunk can be trusted."""
+        return self.tls is not None
 
     def zenoh_config(self) -> Any:
         """The zenoh.Config: explicit endpoints, multicast scouting off, gossip on."""
@@ -111,47 +136,89 @@ class BusConfig:
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "true")
+        if self.tls is not None:
+            conf.insert_json5("transport/link/tls", json.dumps(self._tls_section(self.tls)))
+            conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        if self.access_control is not None:
+            conf.insert_json5("access_control", json.dumps(self.access_control))
         if self.connect and self.mode != "router":
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
 
+    def _tls_section(self, tls: TlsFiles) -> dict[str, Any]:
+        """zenoh's ``transport/link/tls``: mutual TLS with the cluster's CA, this process's
+        certificate both when it listens (a router) and when it connects."""
+        for path in (tls.ca, tls.cert, tls.key):
+            if not path.is_file():
+                raise BusError("TLS", f"{path} does not exist (see vantage certs)")
+        section: dict[str, Any] = {
+            "root_ca_certificate": str(tls.ca),
+            "enable_mtls": True,
+            "connect_certificate": str(tls.cert),
+            "connect_private_key": str(tls.key),
+        }
+        if self.mode == "router" or self.listen:
+            section |= {"listen_certificate": str(tls.cert), "listen_private_key": str(tls.key)}
+        return section
+
 
 class Keys:
-    """Key expressions of one namespace."""
+    """Key expressions of one namespace, as one identity sends on them.
 
-    def __init__(self, namespace: str) -> None:
-        if not namespace or any(c in namespace for c in "/*$#? "):
-            raise VantageError(f"namespace {namespace!r} must be a plain word (no / * $ # ? space)")
+    Every key a process sends on ends in its identity (`common.identity`); a service serves
+    the same verb for every sender (`served`) and reads who asked from the key's last chunk.
+    """
+
+    def __init__(self, namespace: str, identity: str = ANONYMOUS) -> None:
+        for what, word in (("namespace", namespace), ("identity", identity)):
+            if not word or any(c in word for c in "/*$#? "):
+                raise VantageError(f"{what} {word!r} must be a plain word (no / * $ # ? space)")
         self.namespace = namespace
+        self.identity = identity
         root = f"vantage/{namespace}"
         self.root = root
-        self.submit = f"{root}/submit"
-        self.lease = f"{root}/lease"
-        self.complete = f"{root}/complete"
-        self.fail = f"{root}/fail"
-        self.status = f"{root}/status"
-        self.cancel = f"{root}/cancel"
-        self.result = f"{root}/result"
-        self.dead_letters = f"{root}/dead-letters"
-        self.redrive = f"{root}/redrive"
-        self.blob_put = f"{root}/blob-put"
+        self.submit = self._mine("submit")
+        self.lease = self._mine("lease")
+        self.heartbeat = self._mine("heartbeat")
+        self.complete = self._mine("complete")
+        self.fail = self._mine("fail")
+        self.status = self._mine("status")
+        self.cancel = self._mine("cancel")
+        self.result = self._mine("result")
+        self.dead_letters = self._mine("dead-letters")
+        self.redrive = self._mine("redrive")
+        self.blob_put = self._mine("blob-put")
 
-    def heartbeat(self, worker: str) -> str:
-        return f"{self.root}/heartbeat/{worker}"
+    def _mine(self, verb: str) -> str:
+        return f"{self.root}/{verb}/{self.identity}"
+
+    def served(self, verb: str) -> str:
+        """The key a service declares to answer ``verb`` from any sender."""
+        return f"{self.root}/{verb}/*/*" if verb == "blob" else f"{self.root}/{verb}/*"
 
     def blob(self, sha: str) -> str:
-        return f"{self.root}/blob/{sha}"
+        return f"{self.root}/blob/{sha}/{self.identity}"
 
-    def events(self, job: str = "*") -> str:
-        return f"{self.root}/events/{job}"
+    def events(self, job: str) -> str:
+        """Where this identity publishes a job's events."""
+        return f"{self.root}/events/{job}/{self.identity}"
+
+    def events_of(self, job: str = "*") -> str:
+        """A job's events (or every job's), whoever published them."""
+        return f"{self.root}/events/{job}/*"
 
     def alive(self, stage: str, worker: str) -> str:
-        return f"{self.root}/alive/{stage}/{worker}"
+        return f"{self.root}/alive/{stage}/{self.identity}/{worker}"
 
     def robot(self, cell: str, channel: str) -> str:
-        """A cell's robot traffic: command, ack, capture, image, tf (out); stop, resume (in)."""
-        return f"{self.root}/robot/{cell}/{channel}"
+        """Where this identity publishes a cell's robot traffic: command, ack, capture, image,
+        tf (the bridge); stop, resume (operators, the dispatcher)."""
+        return f"{self.root}/robot/{cell}/{channel}/{self.identity}"
+
+    def robot_from(self, cell: str, channel: str = "*") -> str:
+        """A cell's robot traffic on ``channel``, whoever published it."""
+        return f"{self.root}/robot/{cell}/{channel}/*"
 
 
 class Bus:
@@ -162,7 +229,9 @@ class Bus:
 
         self.config = config
         self.recorder = recorder
-        self.keys = Keys(config.namespace)
+        if recorder is not None:
+            recorder.authenticated = config.secure
+        self.keys = Keys(config.namespace, config.identity)
         zenoh_config = config.zenoh_config()
         try:
             self._session = zenoh.open(zenoh_config)

@@ -237,6 +237,8 @@ class ErrorReply(Message):
         "internal",
         #: An idempotency key that already names a job submitted with a different request.
         "conflict",
+        #: The sender's identity may not ask this of this namespace (a secure cluster).
+        "forbidden",
         #: A job whose estimated work exceeds the dispatcher's admission limits.
         "over_limit",
     ]

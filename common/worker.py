@@ -62,6 +62,7 @@ R = TypeVar("R")
 FINAL_ERRORS = frozenset(
     {
         "lease_lost",
+        "forbidden",
         "not_found",
         "refused",
         "malformed",
@@ -360,10 +361,12 @@ class Worker:
             with self._held_lock:
                 held = dict(self._held)
             if held:
-                try:
-                    self.bus.put(
-                        self.keys.heartbeat(self.worker_id),
-                        Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)).to_bytes(),
+                try:  # a query, not a put: lease ids reach the dispatcher and no one else
+                    self.bus.request(
+                        self.keys.heartbeat,
+                        Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)),
+                        Ack,
+                        timeout_s=max(min(held.values()), 1.0),
                     )
                 except Exception:  # a failed beat must not end the beating; the TTL has slack
                     log.exception("heartbeat failed")

@@ -109,6 +109,13 @@ def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
     router.add_argument(
         "--zenoh-config", type=Path, help="zenoh JSON5 router config file (default: none)"
     )
+    router.add_argument(
+        "--secure",
+        type=Path,
+        metavar="CERTS_DIR",
+        help="mutual TLS with router.pem of CERTS_DIR, and access control by role for every "
+        "identity its registry.json lists as not revoked (default: plain TCP, no access control)",
+    )
     _add_dispatcher(sub, state)
     _add_worker(sub, state)
     up = sub.add_parser("up", help="run router, dispatcher and workers on loopback until Ctrl-C")
@@ -122,6 +129,13 @@ def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
     dead = sub.add_parser("dead-letters", help="list tasks that failed every attempt")
     add_bus_options(dead)
     dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
+    from vantage.commands.certs import add_certs_parser
+
+    add_certs_parser(sub)
+    robot = sub.add_parser("robot", help="stop or resume a cell's arm (an operator's command)")
+    robot.add_argument("action", choices=("stop", "resume"), help="pause the arm, or go on")
+    robot.add_argument("cell", nargs="?", default="cell-0", help="the cell (default: cell-0)")
+    add_bus_options(robot)
 
 
 def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
@@ -436,6 +450,15 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="every process records its bus traffic to MCAP files here (default: none)",
+    )
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="CERTS_DIR",
+        default=None,
+        help="mutual TLS on every link and the router's access control by role, with the "
+        "certificates in CERTS_DIR (made there by vantage certs init if it has none yet) "
+        "(default: plain TCP on loopback, no authentication)",
     )
     parser.add_argument(
         "--robot-dir",

@@ -21,6 +21,7 @@ from common.bus import Bus
 from common.camera import CameraModel
 from common.errors import VantageError
 from common.execution import ExecuteSettings
+from common.identity import Role, sent_by
 from common.models import PlanSettings
 from common.wire import (
     Ack,
@@ -39,6 +40,9 @@ from common.wire import (
 from core.parts import PartSource
 
 __all__ = ["Client", "JobFailedError"]
+
+#: Who publishes a job's events: its dispatcher, and the robot bridge executing it.
+_SOURCES: tuple[Role, ...] = ("dispatcher", "bridge")
 
 
 class JobFailedError(VantageError):
@@ -65,12 +69,14 @@ class Client:
             if self._events is None:
                 events: dict[str, queue.Queue[Event]] = defaultdict(queue.Queue)
 
-                def receive(_: str, payload: bytes) -> None:
+                def receive(key: str, payload: bytes) -> None:
+                    if self.bus.config.secure and not sent_by(key, self.keys.namespace, _SOURCES):
+                        return  # the router lets no one else publish here; check anyway
                     with contextlib.suppress(WireError):  # not an event: nothing to show
                         event = decode(Event, payload)
                         events[event.job_id].put(event)
 
-                self.bus.subscribe(self.keys.events("*"), receive)
+                self.bus.subscribe(self.keys.events_of(), receive)
                 self._events = events
             return self._events
 

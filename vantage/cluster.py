@@ -16,10 +16,15 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["GroupSpec", "LocalCluster", "free_port", "run_router"]
+if TYPE_CHECKING:
+    from common.bus import BusConfig
+    from common.identity import Role
+
+__all__ = ["GroupSpec", "LocalCluster", "free_port", "run_router", "secure_router"]
 
 log = logging.getLogger("vantage.cluster")
 
@@ -58,10 +63,13 @@ class GroupSpec:
     robot_dir: Path = field(kw_only=True)
     #: Simulated cell seconds per wall-clock second.
     speedup: float = 20.0
+    #: Mutual TLS and access control with the certificates in this directory (`vantage
+    #: certs`); None is plain TCP on loopback, with no authentication.
+    secure: Path | None = None
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
 
     @classmethod
     def from_toml(cls, path: Path, *, state: Path, **overrides: object) -> GroupSpec:
@@ -131,10 +139,11 @@ class LocalCluster:
         self._stopping = threading.Event()
         self._supervisor = threading.Thread(target=self._supervise, daemon=True)
         s = self.spec
-        connect = ["--connect", s.endpoint, "--namespace", s.namespace]
+        secure = ["--secure", str(s.secure)] if s.secure else []
+        connect = ["--connect", s.endpoint, "--namespace", s.namespace, *secure]
         beat = ["--heartbeat-s", str(s.heartbeat_s)]
         audit = ["--audit-dir", str(s.audit_dir)] if s.audit_dir else []
-        self._add("router", ["router", "--listen", s.endpoint])
+        self._add("router", ["router", "--listen", s.endpoint, *secure])
         self._add(
             "dispatcher",
             [
@@ -216,13 +225,26 @@ class LocalCluster:
             self.stop()
             raise
 
+    def bus_config(self, role: Role = "client") -> BusConfig:
+        """How a process of ``role`` joins this group's bus (its certificate when secure)."""
+        from common.bus import BusConfig
+
+        s = self.spec
+        if s.secure is None:
+            return BusConfig(namespace=s.namespace, connect=(s.endpoint,))
+        from vantage.certs import credentials
+
+        tls, identity = credentials(s.secure, role, s.namespace)
+        return BusConfig(
+            namespace=s.namespace, connect=(s.endpoint,), identity=identity.cn, tls=tls
+        )
+
     def _wait_for_dispatcher(self, timeout_s: float) -> None:
         """Return once the dispatcher answers queries (a status query for no job)."""
-        from common.bus import BusConfig, open_bus
+        from common.bus import open_bus
         from common.wire import JobStatus, StatusRequest, WireError
 
-        config = BusConfig(namespace=self.spec.namespace, connect=(self.spec.endpoint,))
-        with open_bus(config) as bus:
+        with open_bus(self.bus_config()) as bus:
             try:
                 bus.request(
                     bus.keys.status, StatusRequest(job_id="-"), JobStatus, timeout_s=timeout_s
@@ -297,12 +319,31 @@ def _wait_for_port(port: int, timeout_s: float) -> None:
     raise TimeoutError(f"the router did not listen on 127.0.0.1:{port} within {timeout_s} s")
 
 
-def run_router(listen: tuple[str, ...], *, config_file: Path | None = None) -> int:
-    """Run a zenoh router (a zenoh-python session in router mode) until SIGTERM or SIGINT."""
+def run_router(
+    listen: tuple[str, ...], *, config_file: Path | None = None, secure: Path | None = None
+) -> int:
+    """Run a zenoh router (a zenoh-python session in router mode) until SIGTERM or SIGINT;
+    with ``secure``, mutual TLS and access control for the identities issued there."""
     from common.bus import BusConfig, open_bus
     from common.signals import wait_for_shutdown
 
     config = BusConfig(mode="router", connect=(), listen=listen, config_file=config_file)
+    if secure is not None:
+        config = secure_router(config, secure)
     with open_bus(config):
         wait_for_shutdown()
     return 0
+
+
+def secure_router(config: BusConfig, certs: Path) -> BusConfig:
+    """``config`` with the router's TLS files and the access control of every identity
+    ``certs`` lists as issued and not revoked (`common.acl`)."""
+    from common.acl import access_control
+    from vantage.certs import active, router_credentials
+
+    for endpoint in config.listen:
+        if not endpoint.startswith("tls/"):
+            raise ValueError(f"a secure router listens on tls/HOST:PORT only, not {endpoint}")
+    identities = active(certs)
+    log.info("router: mutual TLS, access control for %d identities", len(identities))
+    return replace(config, tls=router_credentials(certs), access_control=access_control(identities))

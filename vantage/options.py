@@ -15,9 +15,10 @@ from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel
 
-from common.bus import DEFAULT_ENDPOINT, BusConfig
+from common.bus import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT, BusConfig
 from common.camera import PRESETS
 from common.execution import ExecuteSettings
+from common.identity import Role
 from common.models import PlanSettings
 from common.units import LengthUnit
 
@@ -29,6 +30,7 @@ __all__ = [
     "add_part_argument",
     "add_plan_option",
     "add_plan_options",
+    "add_secure_options",
     "add_units_option",
     "bus_config",
     "default_of",
@@ -299,16 +301,49 @@ def add_bus_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zenoh-config", type=Path, help="zenoh JSON5 client config file (default: none)"
     )
+    add_secure_options(parser)
 
 
-def bus_config(args: argparse.Namespace) -> BusConfig:
-    """The bus options: an explicit --connect wins over the config file's endpoints."""
+def add_secure_options(parser: argparse.ArgumentParser) -> None:
+    """``--secure DIR``: mutual TLS with the certificates of ``vantage certs init DIR``."""
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="CERTS_DIR",
+        help="join a secure cluster: mutual TLS with the CA and this process's certificate "
+        f"in CERTS_DIR (made by vantage certs init); the default endpoint becomes "
+        f"{DEFAULT_SECURE_ENDPOINT} (default: plain TCP, no authentication)",
+    )
+    parser.add_argument(
+        "--identity",
+        metavar="CN",
+        help="with --secure: the certificate to use, <namespace>.<role>.<name> (default: the "
+        "only one of this command's role and namespace in CERTS_DIR, else its .local one)",
+    )
+
+
+def bus_config(args: argparse.Namespace, role: Role = "client") -> BusConfig:
+    """The bus options: an explicit --connect wins over the config file's endpoints; with
+    ``--secure``, the TLS files and identity of ``role`` in the namespace."""
     config_file = getattr(args, "zenoh_config", None)
+    secure = getattr(args, "secure", None)
+    default = DEFAULT_SECURE_ENDPOINT if secure else DEFAULT_ENDPOINT
     if args.connect:
         connect: tuple[str, ...] = (args.connect,)
     else:
-        connect = () if config_file else (DEFAULT_ENDPOINT,)
-    return BusConfig(namespace=args.namespace, connect=connect, config_file=config_file)
+        connect = () if config_file else (default,)
+    if secure is None:
+        return BusConfig(namespace=args.namespace, connect=connect, config_file=config_file)
+    from vantage.certs import credentials
+
+    tls, identity = credentials(secure, role, args.namespace, getattr(args, "identity", None))
+    return BusConfig(
+        namespace=args.namespace,
+        connect=connect,
+        config_file=config_file,
+        identity=identity.cn,
+        tls=tls,
+    )
 
 
 def add_execute_options(parser: argparse.ArgumentParser) -> None:

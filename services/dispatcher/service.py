@@ -22,6 +22,7 @@ from typing import Any
 
 from common.bus import Bus, BusConfig, open_bus, reply
 from common.errors import VantageError
+from common.identity import Identity, IdentityError, Role, sender
 from common.jobs import job_request_blobs
 from common.wire import (
     MAX_MESSAGE_BYTES,
@@ -58,6 +59,26 @@ log = logging.getLogger("vantage.dispatcher")
 
 #: Accepted completes and fails remembered by lease id, so a retry gets the same reply.
 ANSWERS_KEPT = 4096
+
+#: The roles that may ask each verb on a secure bus; the router's access control already says
+#: so (`common.acl`), and the dispatcher checks again rather than trust one configuration.
+_ALLOWED: dict[str, frozenset[Role]] = {
+    verb: frozenset(roles)  # type: ignore[arg-type]
+    for verb, roles in {
+        "submit": ("client",),
+        "status": ("client", "operator", "bridge"),
+        "result": ("client", "operator"),
+        "cancel": ("client", "operator"),
+        "dead-letters": ("operator",),
+        "redrive": ("operator",),
+        "lease": ("worker", "bridge"),
+        "heartbeat": ("worker", "bridge"),
+        "complete": ("worker", "bridge"),
+        "fail": ("worker", "bridge"),
+        "blob-put": ("worker", "bridge"),
+        "blob": ("worker", "bridge"),
+    }.items()
+}
 
 
 @dataclass(frozen=True)
@@ -110,22 +131,22 @@ class Dispatcher:
     def start(self) -> None:
         """Declare every queryable and subscriber, and start expiring leases."""
         k = self.keys
-        routes: dict[str, tuple[type[Message] | None, Callable[[Any], Message | bytes]]] = {
-            k.submit: (SubmitRequest, self._submit),
-            k.complete: (CompleteRequest, self._complete),
-            k.fail: (FailRequest, self._fail),
-            k.status: (StatusRequest, self._status),
-            k.cancel: (CancelRequest, self._cancel),
-            k.result: (StatusRequest, self._result),
-            k.dead_letters: (None, self._dead_letters),
-            k.redrive: (RedriveRequest, self._redrive),
-            k.blob_put: (None, self._blob_put),
+        routes: dict[str, tuple[type[Message] | None, Callable[[Any, str], Message | bytes]]] = {
+            "submit": (SubmitRequest, self._submit),
+            "complete": (CompleteRequest, self._complete),
+            "fail": (FailRequest, self._fail),
+            "heartbeat": (Heartbeat, self._heartbeat),
+            "status": (StatusRequest, self._status),
+            "cancel": (CancelRequest, self._cancel),
+            "result": (StatusRequest, self._result),
+            "dead-letters": (None, self._dead_letters),
+            "redrive": (RedriveRequest, self._redrive),
+            "blob-put": (None, self._blob_put),
         }
-        for key, (model, handler) in routes.items():
-            self.bus.serve(key, self._handler(model, handler))
-        self.bus.serve(k.lease, self._lease_query)
-        self.bus.serve(k.blob("*"), self._blob_get)
-        self.bus.subscribe(k.heartbeat("*"), self._heartbeat)
+        for verb, (model, handler) in routes.items():
+            self.bus.serve(k.served(verb), self._handler(verb, model, handler))
+        self.bus.serve(k.served("lease"), self._lease_query)
+        self.bus.serve(k.served("blob"), self._blob_get)
         self.bus.on_departure(f"{k.root}/alive/**", self._worker_gone)
         self._ticker.start()
         log.info("dispatcher serving %s (data in %s)", k.root, self.store.path)
@@ -141,11 +162,37 @@ class Dispatcher:
 
     # -- plumbing ----------------------------------------------------------------------------
 
+    def _forbidden(self, verb: str, who: str) -> ErrorReply | None:
+        """Why ``who`` may not ask ``verb``, on a secure bus; None when it may (or the bus is
+        not secure, so no sender is authenticated)."""
+        if not self.bus.config.secure:
+            return None
+        try:
+            identity = Identity.parse(who)
+        except IdentityError as exc:
+            return ErrorReply(error="forbidden", message=str(exc))
+        if identity.namespace != self.keys.namespace or identity.role not in _ALLOWED[verb]:
+            return ErrorReply(
+                error="forbidden",
+                message=f"{who} ({identity.role} of {identity.namespace}) may not {verb} in "
+                f"namespace {self.keys.namespace}",
+            )
+        return None
+
     def _handler(
-        self, model: type[Message] | None, handle: Callable[[Any], Message | bytes]
+        self,
+        verb: str,
+        model: type[Message] | None,
+        handle: Callable[[Any, str], Message | bytes],
     ) -> Callable[[Any], None]:
         def serve(query: Any) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            who = sender(str(query.key_expr))
+            refusal = self._forbidden(verb, who)
+            if refusal is not None:
+                log.warning("refused %s from %s: %s", verb, who, refusal.message)
+                reply(query, refusal)
+                return
             try:
                 request = decode(model, payload) if model is not None else payload
                 if model is None and len(payload) > MAX_MESSAGE_BYTES:
@@ -154,7 +201,7 @@ class Dispatcher:
                             error="too_large", message=f"{len(payload)} bytes exceeds the limit"
                         )
                     )
-                answer = handle(request)
+                answer = handle(request, who)
             except WireError as exc:
                 answer = exc.reply
             except Exception as exc:  # a bug must not take the queue down: report it
@@ -177,7 +224,7 @@ class Dispatcher:
 
     # -- handlers ----------------------------------------------------------------------------
 
-    def _submit(self, request: SubmitRequest) -> Message:
+    def _submit(self, request: SubmitRequest, _who: str) -> Message:
         try:
             blobs = job_request_blobs(request)
         except ValueError as exc:
@@ -228,8 +275,14 @@ class Dispatcher:
 
     def _lease_query(self, query: Any) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
+        who = sender(str(query.key_expr))
         try:
+            refusal = self._forbidden("lease", who)
+            if refusal is not None:
+                raise WireError(refusal)
+            # the lease is held by the sender's identity: only it can renew or answer it
             request = decode(LeaseRequest, payload)
+            request = request.model_copy(update={"worker_id": f"{who}/{request.worker_id}"})
         except WireError as exc:
             reply(query, exc.reply)
             return
@@ -293,21 +346,18 @@ class Dispatcher:
                 keep.extend(self._waiters)
                 self._waiters = keep
 
-    def _heartbeat(self, key: str, payload: bytes) -> None:
-        try:
-            beat = decode(Heartbeat, payload)
-        except WireError as exc:
-            log.warning("ignored heartbeat on %s: %s", key, exc)
-            return
-        try:
-            self.store.heartbeat(beat.lease_ids, self._ttl_ns, time.time_ns())
-        except Exception:  # a missed beat is survivable; a dead subscriber is not
-            log.exception("heartbeat of %s failed", beat.worker_id)
+    def _heartbeat(self, beat: Heartbeat, who: str) -> Message:
+        """Extend the sender's leases named; a lease id another identity holds is not."""
+        self.store.heartbeat(
+            beat.lease_ids, f"{who}/{beat.worker_id}", self._ttl_ns, time.time_ns()
+        )
+        return Ack()
 
     def _worker_gone(self, token: str) -> None:
         """A worker's liveliness token dropped (it died): requeue its tasks at once, rather
-        than after the lease TTL. A frozen worker keeps its token; the TTL catches it."""
-        worker = token.rsplit("/", 1)[-1]
+        than after the lease TTL. A frozen worker keeps its token; the TTL catches it. The
+        token's key is ``alive/<stage>/<identity>/<worker>``: the identity's own workers only."""
+        worker = "/".join(token.rsplit("/", 2)[-2:])
         try:
             with self._lock:  # its parked long poll must not be handed the next task
                 for waiter in [w for w in self._waiters if w.request.worker_id == worker]:
@@ -332,10 +382,10 @@ class Dispatcher:
                     self._answered.popitem(last=False)
             return answered
 
-    def _complete(self, request: CompleteRequest) -> Message:
-        return self._once(request.lease_id, lambda: self._record_complete(request))
+    def _complete(self, request: CompleteRequest, who: str) -> Message:
+        return self._once(request.lease_id, lambda: self._record_complete(request, who))
 
-    def _record_complete(self, request: CompleteRequest) -> Message:
+    def _record_complete(self, request: CompleteRequest, who: str) -> Message:
         outputs = dict(request.outputs)
         for name, text in request.inline.items():
             try:
@@ -345,30 +395,31 @@ class Dispatcher:
                     ErrorReply(error="malformed", message=f"inline output {name!r}: {exc}")
                 ) from exc
         outcome = self.store.complete(
-            request.lease_id, request.task_id, outputs, request.facts, time.time_ns()
+            request.lease_id, request.task_id, outputs, request.facts, time.time_ns(), holder=who
         )
         if not outcome.ok:
             return self._refused(outcome, "lease_lost")
         self._publish(outcome)
         if request.next is not None:
+            nxt = request.next.model_copy(update={"worker_id": f"{who}/{request.next.worker_id}"})
             with self._lock:
-                return LeaseReply(task=self._try_lease(request.next))
+                return LeaseReply(task=self._try_lease(nxt))
         return Ack()
 
-    def _fail(self, request: FailRequest) -> Message:
-        return self._once(request.lease_id, lambda: self._record_fail(request))
+    def _fail(self, request: FailRequest, who: str) -> Message:
+        return self._once(request.lease_id, lambda: self._record_fail(request, who))
 
-    def _record_fail(self, request: FailRequest) -> Message:
+    def _record_fail(self, request: FailRequest, who: str) -> Message:
         error = f"{request.error_type}: {request.message}"
         outcome = self.store.fail(
-            request.lease_id, request.task_id, error, request.retryable, time.time_ns()
+            request.lease_id, request.task_id, error, request.retryable, time.time_ns(), holder=who
         )
         if not outcome.ok:
             return self._refused(outcome, "lease_lost")
         self._publish(outcome)
         return Ack()
 
-    def _status(self, request: StatusRequest) -> Message:
+    def _status(self, request: StatusRequest, _who: str) -> Message:
         job = self.store.job(request.job_id)
         if job is None:
             return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
@@ -385,7 +436,7 @@ class Dispatcher:
             / 1e9,
         )
 
-    def _result(self, request: StatusRequest) -> Message:
+    def _result(self, request: StatusRequest, _who: str) -> Message:
         job = self.store.job(request.job_id)
         if job is None:
             return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
@@ -404,14 +455,14 @@ class Dispatcher:
             execution_json=report.decode() if report else None,
         )
 
-    def _cancel(self, request: CancelRequest) -> Message:
+    def _cancel(self, request: CancelRequest, _who: str) -> Message:
         outcome = self.store.cancel(request.job_id, time.time_ns())
         if not outcome.ok:
             return self._refused(outcome)
         self._publish(outcome)
         return Ack()
 
-    def _dead_letters(self, _: bytes) -> Message:
+    def _dead_letters(self, _: bytes, _who: str) -> Message:
         return DeadLettersReply(
             dead=tuple(
                 DeadLetter(
@@ -426,18 +477,22 @@ class Dispatcher:
             )
         )
 
-    def _redrive(self, request: RedriveRequest) -> Message:
+    def _redrive(self, request: RedriveRequest, _who: str) -> Message:
         outcome = self.store.redrive(request.task_id, time.time_ns())
         if not outcome.ok:
             return self._refused(outcome)
         self._publish(outcome)
         return Ack()
 
-    def _blob_put(self, data: bytes) -> Message:
+    def _blob_put(self, data: bytes, _who: str) -> Message:
         return BlobPutReply(sha256=self.store.put_blob(data))
 
     def _blob_get(self, query: Any) -> None:
-        sha = str(query.key_expr).rsplit("/", 1)[-1]
+        sha, who = str(query.key_expr).rsplit("/", 2)[-2:]
+        refusal = self._forbidden("blob", who)
+        if refusal is not None:
+            reply(query, refusal)
+            return
         try:
             data = self.store.get_blob(sha)
         except Exception as exc:

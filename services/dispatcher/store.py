@@ -237,23 +237,29 @@ class Store:
             )
             return _row(db.execute("SELECT * FROM tasks WHERE id = ?", (row["id"],)).fetchone())
 
-    def heartbeat(self, lease_ids: tuple[str, ...], ttl_ns: int, now_ns: int) -> int:
-        """Extend the live leases named; returns how many were extended."""
+    def heartbeat(self, lease_ids: tuple[str, ...], worker: str, ttl_ns: int, now_ns: int) -> int:
+        """Extend the live leases named that ``worker`` holds; returns how many were extended."""
         if not lease_ids:
             return 0
         marks = ",".join("?" * len(lease_ids))
         with self._lock, self._tx() as db:
             cur = db.execute(
                 f"UPDATE tasks SET lease_expires_ns = ? WHERE state = 'leased'"
-                f" AND lease_expires_ns > ? AND lease_id IN ({marks})",
-                (now_ns + ttl_ns, now_ns, *lease_ids),
+                f" AND lease_expires_ns > ? AND worker = ? AND lease_id IN ({marks})",
+                (now_ns + ttl_ns, now_ns, worker, *lease_ids),
             )
             return cur.rowcount
 
     def _held(
-        self, db: sqlite3.Connection, lease_id: str, task_id: str, now_ns: int
+        self,
+        db: sqlite3.Connection,
+        lease_id: str,
+        task_id: str,
+        now_ns: int,
+        holder: str | None,
     ) -> tuple[sqlite3.Row | None, str]:
-        """The task if ``lease_id`` still holds it, else None and why not."""
+        """The task if ``lease_id`` still holds it (for an identity's workers, when a
+        ``holder`` identity is given), else None and why not."""
         row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
         if row is None:
             return None, f"no task {task_id!r}"
@@ -267,6 +273,8 @@ class Store:
             )
         if row["lease_expires_ns"] <= now_ns:
             return None, f"lease {lease_id[:8]} on task {task_id} expired"
+        if holder is not None and not str(row["worker"]).startswith(f"{holder}/"):
+            return None, f"lease {lease_id[:8]} on task {task_id} is not held by {holder}"
         return row, ""
 
     def complete(
@@ -276,10 +284,12 @@ class Store:
         outputs: dict[str, str],
         facts: dict[str, Any],
         now_ns: int,
+        holder: str | None = None,
     ) -> Outcome:
-        """Record a task's result if its lease still holds, and advance the job's DAG."""
+        """Record a task's result if its lease still holds (by ``holder``'s workers, when
+        given), and advance the job's DAG."""
         with self._lock, self._tx() as db:
-            row, why = self._held(db, lease_id, task_id, now_ns)
+            row, why = self._held(db, lease_id, task_id, now_ns, holder)
             if row is None:
                 return Outcome(False, why)
             missing = [
@@ -299,11 +309,17 @@ class Store:
             return Outcome(True, events=tuple(events), new_tasks=new)
 
     def fail(
-        self, lease_id: str, task_id: str, error: str, retryable: bool, now_ns: int
+        self,
+        lease_id: str,
+        task_id: str,
+        error: str,
+        retryable: bool,
+        now_ns: int,
+        holder: str | None = None,
     ) -> Outcome:
         """Record a failed attempt: retry later, dead-letter, or fail the job (non-retryable)."""
         with self._lock, self._tx() as db:
-            row, why = self._held(db, lease_id, task_id, now_ns)
+            row, why = self._held(db, lease_id, task_id, now_ns, holder)
             if row is None:
                 return Outcome(False, why)
             events: list[dict[str, Any]] = []

@@ -24,6 +24,7 @@ from pydantic import BaseModel
 from common.bus import Bus
 from common.errors import ExecutionCancelledError
 from common.execution import CaptureRecord
+from common.identity import Role, sent_by
 from common.wire import Event, JobStatus, StatusRequest, TaskLease
 from common.worker import Compute, TaskResult, Worker, WorkerConfig, run_worker
 from core.stages import served_by
@@ -103,14 +104,21 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
         emit_image=emit_image,
     )
 
-    on_event = _canceller(executor)
-    bus.subscribe(keys.robot(config.cell, "stop"), lambda *_: executor.pause())
-    bus.subscribe(keys.robot(config.cell, "resume"), lambda *_: executor.resume())
+    on_event = _only_from(bus, ("dispatcher",), _canceller(executor))
+    operators: tuple[Role, ...] = ("operator", "dispatcher")
+    bus.subscribe(
+        keys.robot_from(config.cell, "stop"),
+        _only_from(bus, operators, lambda *_: executor.pause()),
+    )
+    bus.subscribe(
+        keys.robot_from(config.cell, "resume"),
+        _only_from(bus, operators, lambda *_: executor.resume()),
+    )
 
     def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
         # the job's own events only while it runs: a cancel stops the arm at once
         executor.reset()
-        unsubscribe = bus.subscribe(keys.events(task.job_id), on_event)
+        unsubscribe = bus.subscribe(keys.events_of(task.job_id), on_event)
         try:
             status = bus.request(keys.status, StatusRequest(job_id=task.job_id), JobStatus)
             if status.state != "running":  # cancelled before the subscription was in place
@@ -128,6 +136,22 @@ def _bridge(config: BridgeConfig, bus: Bus, worker: Worker) -> Compute:
             unsubscribe()
 
     return compute
+
+
+def _only_from(
+    bus: Bus, roles: tuple[Role, ...], handle: Callable[[str, bytes], None]
+) -> Callable[[str, bytes], None]:
+    """``handle`` for messages sent by ``roles`` of the bus's namespace; on a secure bus the
+    router authenticated the sender, so anything else is ignored (and logged). A bus without
+    TLS authenticates no one and passes everything."""
+
+    def guarded(key: str, payload: bytes) -> None:
+        if bus.config.secure and not sent_by(key, bus.keys.namespace, roles):
+            log.warning("ignored %s: not sent by a %s", key, " or ".join(roles))
+            return
+        handle(key, payload)
+
+    return guarded
 
 
 def _canceller(executor: Executor) -> Callable[[str, bytes], None]:

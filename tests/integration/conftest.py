@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus, BusConfig, open_bus
+from common.bus import Bus, open_bus
 from common.camera import CameraModel
 from common.models import PlanSettings
 from common.version import __version__
@@ -32,7 +32,7 @@ class Events:
     def __init__(self, bus: Bus) -> None:
         self.seen: list[Event] = []
         self._queue: queue.Queue[Event] = queue.Queue()
-        bus.subscribe(bus.keys.events("*"), lambda _, data: self._queue.put(decode(Event, data)))
+        bus.subscribe(bus.keys.events_of(), lambda _, data: self._queue.put(decode(Event, data)))
 
     def wait_for(self, predicate, timeout_s: float = 60.0) -> Event:  # type: ignore[no-untyped-def]
         """Block until an event matching ``predicate`` arrives (or was seen); fail on timeout."""
@@ -80,6 +80,7 @@ class Harness:
                 spec.namespace,
                 "--worker-id",
                 worker_id,
+                *(["--secure", str(spec.secure)] if spec.secure else []),
                 *extra,
             ],
             stdout=subprocess.DEVNULL,
@@ -105,7 +106,7 @@ def start_cluster(tmp_path: Path) -> Iterator:  # type: ignore[type-arg]
             )
         )  # type: ignore[arg-type]
         cluster.start()
-        bus = open_bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",)))
+        bus = open_bus(cluster.bus_config("client"))
         started.append((cluster, bus))
         return Harness(cluster, bus)
 

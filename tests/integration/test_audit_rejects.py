@@ -37,7 +37,7 @@ def test_a_malformed_submit_and_dead_letters_leave_a_readable_trail(
     audit = tmp_path / "audit"
     h = start_cluster(segmenters=1, audit_dir=audit)
     spec = h.cluster.spec
-    answer = _raw_query(spec.endpoint, f"vantage/{spec.namespace}/submit", b"{not json")
+    answer = _raw_query(spec.endpoint, f"vantage/{spec.namespace}/submit/anonymous", b"{not json")
     assert ErrorReply.model_validate_json(answer).error  # refused, with a reason
     listed = subprocess.run(
         [sys.executable, "-m", "vantage.cli", "dead-letters", "--connect", spec.endpoint,
@@ -62,7 +62,8 @@ def test_a_malformed_submit_and_dead_letters_leave_a_readable_trail(
     out = capsys.readouterr().out
     assert "1 job in these files:" in out and job in out
     assert (
-        f"rejected: vantage/{spec.namespace}/submit (received) from dispatcher, 9 bytes, "
+        f"rejected: vantage/{spec.namespace}/submit/anonymous (received) at dispatcher, sent by "
+        "anonymous (unauthenticated), 9 bytes, "
         "not JSON (Expecting property name" in out
     )
     assert main(["replay", str(audit), "--job", job, "--verify"]) == 0

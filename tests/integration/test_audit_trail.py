@@ -10,6 +10,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from common.audit import read_audit
+from common.identity import worker_name
 from tests.integration.conftest import in_process_plan
 from vantage.cli import main
 from vantage.replay import load_records, timeline, verify
@@ -32,7 +33,7 @@ def test_cluster_audit_trail_timeline_and_verified_replay(start_cluster, tmp_pat
     done = {(r.stage, r.shard): r.worker for r in rows if r.what == "completed"}
     patches = json.loads(plan)["metrics"]["planar_patches"]
     assert {s for st, s in done if st == "fov"} == set(range(patches))  # every shard named
-    assert all(w and w.split(".")[0].startswith(("segmenter", "viewpoint")) for w in done.values())
+    assert all(worker_name(w).startswith(("segmenter", "viewpoint")) for w in done.values())
     assert rows[0].what == "submitted" and rows[-1].what == "job_done"
 
     result, replayed = verify(records, job)

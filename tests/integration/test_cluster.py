@@ -12,6 +12,7 @@ import pytest
 
 from common.bus import BusConfig, open_bus
 from common.camera import CameraModel
+from common.identity import worker_name
 from common.wire import (
     MAX_MESSAGE_BYTES,
     Ack,
@@ -43,7 +44,7 @@ def test_cluster_plan_equals_in_process_plan(start_cluster, segmenters: int) -> 
     assert h.client.status(job).tasks["fov"] == {"done": patches}
     h.events.wait_for(lambda e: e.kind == "job_done" and e.job_id == job)
     workers = {
-        e.worker_id.split(".")[0]
+        worker_name(e.worker_id)
         for e in h.events.seen  # type: ignore[union-attr]
         if e.kind == "completed" and e.stage == "fov"
     }
@@ -63,7 +64,7 @@ def test_cover_method_shards_by_region_and_equals_in_process_plan(start_cluster,
     assert json.loads(plan)["metrics"]["coverage"] >= 0.999
     h.events.wait_for(lambda e: e.kind == "job_done" and e.job_id == job)
     workers = {
-        e.worker_id.split(".")[0]
+        worker_name(e.worker_id)
         for e in h.events.seen  # type: ignore[union-attr]
         if e.kind == "completed" and e.stage == "cover"
     }
@@ -113,7 +114,7 @@ def test_sigkill_segmenter_mid_shard_loses_nothing(start_cluster) -> None:
     h = start_cluster(segmenters=2, lease_ttl_s=1.5, segmenter_args=("--task-delay-ms", "400"))
     job = h.submit("cylinder")
     leased = h.events.wait_for(lambda e: e.kind == "leased" and e.stage == "fov")
-    h.cluster.kill(leased.worker_id.split(".")[0])  # SIGKILL while it holds the shard
+    h.cluster.kill(worker_name(leased.worker_id))  # SIGKILL while it holds the shard
     requeued = h.events.wait_for(
         lambda e: e.kind == "requeued" and e.stage == "fov" and e.shard == leased.shard,
         timeout_s=30,
@@ -241,7 +242,7 @@ def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_pat
     process = h.cluster.children["segmenter-0"].process
     assert process is not None
     leased = h.events.wait_for(
-        lambda e: e.kind == "leased" and e.worker_id == f"segmenter-0.{process.pid}"
+        lambda e: e.kind == "leased" and e.worker_id == f"anonymous/segmenter-0.{process.pid}"
     )
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) == 0  # finished what it held, then exited cleanly
@@ -253,7 +254,7 @@ def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_pat
             and e.job_id == job
         )
     )
-    assert finished.worker_id == f"segmenter-0.{process.pid}"
+    assert finished.worker_id == f"anonymous/segmenter-0.{process.pid}"
     assert not [e for e in h.events.seen if e.kind == "requeued"]
     h.client.wait(job, timeout_s=120)  # the supervisor's restarted segmenter finishes the job
     pids = [c.process.pid for c in h.cluster.children.values() if c.process]

@@ -181,7 +181,7 @@ def _bench_one_cluster(
             open_bus(BusConfig(namespace=spec.namespace, connect=(spec.endpoint,)))
         )
         log = EventLog()
-        bus.subscribe(bus.keys.events("*"), log.receive)
+        bus.subscribe(bus.keys.events_of(), log.receive)
         client = Client(bus)
         wait_serving(client, timeout_s=60.0)
         serving_s = time.perf_counter() - t

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from common.camera import CameraModel
+from common.identity import worker_name
 from common.models import PlanSettings
 from core.stages import pipeline
 from vantage.bench.timeline import EventLog, timeline
@@ -139,7 +140,7 @@ def warm_up_cluster(
             for e in log.of(job):
                 if e.kind == "completed" and e.worker_id:
                     # "<name>.<pid>": the group's name of the worker
-                    ran.setdefault(e.worker_id.rsplit(".", 1)[0], set()).add(e.stage)
+                    ran.setdefault(worker_name(e.worker_id), set()).add(e.stage)
         if all(ran.get(w, set()) >= _SEGMENTER_STAGES for w in wanted):
             break
     first = timeline(log.of(jobs[0]), segmenters)
@@ -208,7 +209,7 @@ def tiny_throughput(
     for job in jobs:
         for e in log.of(job):
             if e.kind == "completed" and e.worker_id:
-                name = e.worker_id.rsplit(".", 1)[0]  # "<name>.<pid>"
+                name = worker_name(e.worker_id)
                 workers[name] = workers.get(name, 0) + 1
     return {
         "jobs": count,

@@ -9,6 +9,7 @@ import threading
 import time
 from typing import Any
 
+from common.identity import worker_name
 from core.stages import pipeline
 
 __all__ = ["JOB_STAGES", "EventLog", "missed", "timeline"]
@@ -123,7 +124,7 @@ def _tasks(events: list[Any]) -> list[dict[str, Any]]:
                 {
                     "stage": e.stage,
                     "shard": e.shard,
-                    "worker": (e.worker_id or lease.worker_id or "").rsplit(".", 1)[0],
+                    "worker": worker_name(e.worker_id or lease.worker_id or ""),
                     "leased_ns": lease.time_ns,
                     "completed_ns": e.time_ns,
                 }

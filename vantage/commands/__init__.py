@@ -12,8 +12,6 @@ import argparse
 import logging
 import sys
 
-from vantage.commands import audit, cluster, jobs, reach
-
 __all__ = ["run"]
 
 
@@ -22,6 +20,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
     )
+    from vantage.commands import audit, certs, cluster, jobs, reach
+
     handler = {
         "router": cluster.router,
         "dispatcher": cluster.dispatcher,
@@ -33,8 +33,10 @@ def run(args: argparse.Namespace) -> int:
         "result": jobs.result,
         "cancel": jobs.cancel,
         "dead-letters": jobs.dead_letters,
+        "robot": jobs.robot,
         "audit": audit.audit,
         "reach": reach.reach,
         "replay": audit.replay,
+        "certs": certs.certs,
     }[args.command]
     return handler(args)

@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from common.bus import DEFAULT_ENDPOINT, BusConfig
+from common.bus import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT
 from common.models import Plan
 from common.wire import ResultReply
 from vantage.commands.jobs import submit_and_wait, write_execution
@@ -27,8 +27,9 @@ def router(args: argparse.Namespace) -> int:
     """``vantage router``: a zenoh router until Ctrl-C."""
     from vantage.cluster import run_router
 
-    listen = tuple(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]))
-    return run_router(listen, config_file=args.zenoh_config)
+    default = DEFAULT_SECURE_ENDPOINT if args.secure else DEFAULT_ENDPOINT
+    listen = tuple(args.listen or ([] if args.zenoh_config else [default]))
+    return run_router(listen, config_file=args.zenoh_config, secure=args.secure)
 
 
 def dispatcher(args: argparse.Namespace) -> int:
@@ -39,7 +40,7 @@ def dispatcher(args: argparse.Namespace) -> int:
 
     return main(
         DispatcherConfig(
-            bus=bus_config(args),
+            bus=bus_config(args, "dispatcher"),
             data_dir=args.data_dir,
             lease_ttl_s=args.lease_ttl_s,
             policy=RetryPolicy(max_attempts=args.max_attempts),
@@ -60,7 +61,7 @@ def worker(args: argparse.Namespace) -> int:
     else:
         from services.robot_bridge.worker import STAGES
     config = WorkerConfig(
-        bus=bus_config(args),
+        bus=bus_config(args, "bridge" if args.kind == "robot_bridge" else "worker"),
         kind=args.kind,
         stages=STAGES,
         worker_id=args.worker_id or default_worker_id(args.kind),
@@ -96,6 +97,7 @@ def _group_spec(
         "audit_dir": args.audit_dir,
         "robot_dir": robot_dir,
         "speedup": args.speedup,
+        "secure": args.secure,
     }
     state: Path = args.state_home
     if args.config is not None:
@@ -146,10 +148,12 @@ def up(args: argparse.Namespace) -> int:
 
     spec = _group_spec(args, port=args.port, data_dir=args.data_dir, robot_dir=args.robot_dir)
     _check_group(spec)
+    _ensure_certs(spec)
     shutdown_event()  # from here on, Ctrl-C stops the cluster in order (even while it starts)
     with LocalCluster(spec):
+        secured = f", mutual TLS with {spec.secure}" if spec.secure else ""
         print(
-            f"cluster up on {spec.endpoint}, namespace {spec.namespace}, "
+            f"cluster up on {spec.endpoint}{secured}, namespace {spec.namespace}, "
             f"{spec.segmenters} segmenter{'' if spec.segmenters == 1 else 's'}; Ctrl-C stops it",
             file=sys.stderr,
         )
@@ -162,6 +166,20 @@ def up(args: argparse.Namespace) -> int:
         )
     print("cluster stopped", file=sys.stderr)
     return 0
+
+
+def _ensure_certs(spec: GroupSpec) -> None:
+    """Make the certificates a secure local group needs, the first time it is asked for."""
+    if spec.secure is None or (spec.secure / "ca.pem").exists():
+        return
+    from vantage.certs import init
+
+    made = init(spec.secure, namespaces=(spec.namespace,))
+    print(
+        f"made a CA and {len(made)} certificates in {spec.secure} (vantage certs list "
+        f"{spec.secure} shows them; keep ca.key offline in production)",
+        file=sys.stderr,
+    )
 
 
 def _note_compile(args: argparse.Namespace) -> None:
@@ -189,8 +207,9 @@ def run(args: argparse.Namespace) -> int:
             args, port=args.port or free_port(), data_dir=data_dir, robot_dir=robot_dir
         )
         _check_group(spec)
-        stack.enter_context(LocalCluster(spec))
-        bus = BusConfig(namespace=spec.namespace, connect=(spec.endpoint,))
+        _ensure_certs(spec)
+        cluster = stack.enter_context(LocalCluster(spec))
+        bus = cluster.bus_config("client")
         _note_compile(args)
         result = submit_and_wait(args, bus, key=None, audit_dir=args.audit_dir)
         captures = []

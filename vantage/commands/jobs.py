@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import get_args
@@ -249,7 +250,7 @@ def dead_letters(args: argparse.Namespace) -> int:
     """``vantage dead-letters``: the tasks that failed every attempt; redrive one."""
     from vantage.client import Client
 
-    with open_bus(bus_config(args)) as bus:
+    with open_bus(bus_config(args, "operator")) as bus:
         client = Client(bus)
         if args.redrive:
             client.redrive(args.redrive)
@@ -257,4 +258,14 @@ def dead_letters(args: argparse.Namespace) -> int:
             return 0
         dead = client.dead_letters().dead
     print(json.dumps([d.model_dump() for d in dead], indent=2))
+    return 0
+
+
+def robot(args: argparse.Namespace) -> int:
+    """``vantage robot stop|resume CELL``: pause a cell's arm where it stands, or let it go on
+    (an operator's command; the bridge obeys only operators and the dispatcher)."""
+    with open_bus(bus_config(args, "operator")) as bus:
+        bus.put(bus.keys.robot(args.cell, args.action), b"")
+        time.sleep(0.2)  # let the put leave before the session closes
+    print(f"{args.action} sent to {args.cell} in namespace {args.namespace}")
     return 0

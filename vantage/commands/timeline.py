@@ -119,6 +119,11 @@ def _summary(job: str, events: list[dict[str, Any]], replied_ns: int | None) -> 
     return JobSummary(job, part, start, state, took)
 
 
+def said_by(record: AuditRecord) -> str:
+    """Who a record's key names, and whether the router authenticated it."""
+    return record.identity + ("" if record.authenticated else " (unauthenticated)")
+
+
 def rejected_lines(records: list[AuditRecord]) -> list[str]:
     """One line per payload recorded as rejected (it did not parse as its key's message)."""
     lines = []
@@ -127,7 +132,7 @@ def rejected_lines(records: list[AuditRecord]) -> list[str]:
             p = r.payload
             where = p.get("key") or p.get("topic") or "?"
             lines.append(
-                f"rejected: {where} ({r.direction}) from {r.service}, "
+                f"rejected: {where} ({r.direction}) at {r.service}, sent by {said_by(r)}, "
                 f"{p.get('size', '?')} bytes, {p.get('reason', '?')}"
             )
     return lines
