@@ -48,10 +48,18 @@ class NoReplyError(VantageError):
 
     retryable = True
 
-    def __init__(self, key: str, timeout_s: float) -> None:
+    def __init__(self, key: str, timeout_s: float, *, secure: bool = False) -> None:
         self.key = key
         self.timeout_s = timeout_s
-        super().__init__(f"no reply on {key} within {timeout_s:.1f} s: is the service running?")
+        self.secure = secure
+        denied = (
+            " (or, on a secure cluster, the router's access control dropped a request this "
+            "certificate may not make: check its role and namespace with vantage certs list)"
+        )
+        super().__init__(
+            f"no reply on {key} within {timeout_s:.1f} s: is the service running?"
+            + (denied if secure else "")
+        )
 
 
 class BusError(VantageError):
@@ -278,9 +286,9 @@ class Bus:
                 # zenoh's own error, not a service's: a service was there but did not answer
                 # in time ("Timeout"), a loss of the transport rather than a refusal
                 assert error is not None  # a reply holds either a sample or an error
-                raise NoReplyError(key, timeout_s)
+                raise NoReplyError(key, timeout_s, secure=self.config.secure)
             if time.monotonic() + 0.1 >= deadline:
-                raise NoReplyError(key, timeout_s)
+                raise NoReplyError(key, timeout_s, secure=self.config.secure)
             time.sleep(0.1)
 
     def request(

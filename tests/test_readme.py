@@ -173,7 +173,7 @@ def in_a_checkout(tmp_path: Path) -> Path:
 
 
 #: The README commands quick enough to run here, by their first words after ``vantage``.
-QUICK = [("camera", "paper"), ("plan", "ring")]
+QUICK = [("camera", "paper"), ("plan", "ring"), ("certs", "init")]
 
 
 @pytest.mark.slow

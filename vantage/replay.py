@@ -72,9 +72,51 @@ class TimelineRow:
     shard: int | None
     worker: str | None
     detail: str
+    #: The identity that asked for it: the submitter, the canceller, the worker that
+    #: completed, the operator that stopped the robot ("(unauthenticated)" off a secure bus).
+    by: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return self.__dict__.copy()
+
+
+#: Requests a dispatcher or bridge received that belong in a job's story, by topic.
+_ASKED = {
+    "vantage.submit": "submit",
+    "vantage.cancel": "cancel",
+    "vantage.redrive": "redrive",
+    "vantage.robot.stop": "robot stop",
+    "vantage.robot.resume": "robot resume",
+}
+
+
+def _by(record: AuditRecord, identity: str | None = None) -> str:
+    """Who a record names (or ``identity``), marked when no router authenticated it."""
+    who = identity or record.identity
+    return who + ("" if record.authenticated else " (unauthenticated)")
+
+
+def _asked(records: list[AuditRecord], job_id: str, span: tuple[int, int]) -> list[AuditRecord]:
+    """The requests of the job's story: its submit (paired with the reply naming the job),
+    its cancels and redrives, and robot stops or resumes received while it ran."""
+    named = {
+        (r.origin, r.sequence)
+        for r in records
+        if r.topic == "vantage.submit.reply" and r.payload.get("job_id") == job_id
+    }
+    asked = []
+    for r in records:
+        if r.direction != "received" or r.topic not in _ASKED:
+            continue
+        if r.topic == "vantage.submit":
+            ours = (r.origin, r.sequence) in named
+        elif r.topic.startswith("vantage.robot."):
+            ours = span[0] <= r.log_time_ns <= span[1]
+        else:
+            ours = job_of(r) == job_id
+        if ours:
+            asked.append(r)
+    return asked
 
 
 def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
@@ -83,7 +125,12 @@ def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
     if not mine:
         raise ValueError(f"no record of job {job_id} in the audit files given")
     start = mine[0].log_time_ns
-    rows = []
+    rows = [
+        TimelineRow(
+            (r.log_time_ns - start) / 1e9, r.service, _ASKED[r.topic], None, None, None, "", _by(r)
+        )
+        for r in _asked(records, job_id, (start, mine[-1].log_time_ns))
+    ]
     leased_at: dict[tuple[str, int], int] = {}
     for r in mine:
         if r.topic != "vantage.events" or r.direction != "sent":
@@ -107,9 +154,10 @@ def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
                 e.get("shard"),
                 e.get("worker_id"),
                 detail,
+                _by(r, str(e["worker_id"]).split("/")[0]) if e.get("worker_id") else None,
             )
         )
-    return rows
+    return sorted(rows, key=lambda row: row.time_s)
 
 
 @dataclass

@@ -34,7 +34,8 @@ def test_cluster_audit_trail_timeline_and_verified_replay(start_cluster, tmp_pat
     patches = json.loads(plan)["metrics"]["planar_patches"]
     assert {s for st, s in done if st == "fov"} == set(range(patches))  # every shard named
     assert all(worker_name(w).startswith(("segmenter", "viewpoint")) for w in done.values())
-    assert rows[0].what == "submitted" and rows[-1].what == "job_done"
+    assert [r.what for r in rows[:2]] == ["submit", "submitted"] and rows[-1].what == "job_done"
+    assert rows[0].by == "anonymous (unauthenticated)"  # no router authenticated it
 
     result, replayed = verify(records, job)
     assert result.ok, result.differences

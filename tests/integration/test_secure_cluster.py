@@ -33,6 +33,7 @@ from core.parts import part_source
 from tests.integration.conftest import FAST, Harness, in_process_plan, submit_request
 from vantage.certs import credentials, init, issue
 from vantage.cluster import GroupSpec, LocalCluster, free_port
+from vantage.replay import load_records, timeline
 
 NS = "a"
 #: A denied query is dropped by the router, so it meets no reply: wait this long for one.
@@ -139,6 +140,9 @@ def test_an_authorised_client_gets_the_in_process_plan_and_the_trail_names_it(
     assert submits and {(r.identity, r.authenticated) for r in submits} == {
         (f"{NS}.client.local", True)
     }
+    rows = timeline(load_records([audit]), job)
+    assert [r.by for r in rows if r.what == "submit"] == [f"{NS}.client.local"]
+    assert {r.by for r in rows if r.what == "completed"} == {f"{NS}.worker.local"}
 
 
 def test_a_client_certificate_cannot_act_as_a_worker_or_operator(

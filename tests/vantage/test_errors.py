@@ -136,8 +136,8 @@ def test_a_router_without_a_dispatcher_says_what_to_check(capsys) -> None:
         argv = ["status", "0123abcd", "--connect", endpoint, "--namespace", "elsewhere"]
         line = _fails(capsys, argv, 1)
     assert line == (
-        "no dispatcher answered on vantage/elsewhere/status within 10 s: start the cluster "
-        "with `vantage up`, or check --connect and --namespace"
+        "no dispatcher answered on vantage/elsewhere/status/anonymous within 10 s: start the "
+        "cluster with `vantage up`, or check --connect and --namespace"
     )
 
 

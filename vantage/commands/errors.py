@@ -80,9 +80,14 @@ def _vantage(exc: VantageError) -> Problem:
     if isinstance(exc, NoRouterError):
         return Problem(f"{exc}: start one with `vantage up` (or pass --connect)", 1)
     if isinstance(exc, NoReplyError):
+        denied = (
+            ", and that this certificate's role may ask it (vantage certs list)"
+            if exc.secure
+            else ""
+        )
         return Problem(
             f"no dispatcher answered on {exc.key} within {exc.timeout_s:g} s: start the "
-            "cluster with `vantage up`, or check --connect and --namespace",
+            f"cluster with `vantage up`, or check --connect and --namespace{denied}",
             1,
         )
     if isinstance(exc, StoreError):

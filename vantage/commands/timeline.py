@@ -214,7 +214,7 @@ def _print_rows(job: str, rows: list[TimelineRow]) -> None:
     from rich.table import Table
 
     table = Table(title=f"job {job}: {len(rows)} events")
-    for col in ("t (s)", "service", "event", "stage", "shard", "worker", "detail"):
+    for col in ("t (s)", "service", "event", "stage", "shard", "worker", "by", "detail"):
         table.add_column(col)
     for r in rows:
         table.add_row(
@@ -223,7 +223,8 @@ def _print_rows(job: str, rows: list[TimelineRow]) -> None:
             r.what,
             r.stage or "",
             "" if r.shard is None else str(r.shard),
-            r.worker or "",
+            (r.worker or "").rsplit("/", 1)[-1],
+            r.by or "",
             r.detail,
         )
     console = Console()
