@@ -281,6 +281,12 @@ def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
         action="store_true",
         help="with --cluster: every process records to MCAP (compare with and without)",
     )
+    bench.add_argument(
+        "--secure",
+        action="store_true",
+        help="with --cluster: also run each cluster with mutual TLS and access control and "
+        "report the cost against plaintext in the same run",
+    )
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import json
+import shutil
 import sqlite3
 import threading
 import time
@@ -31,7 +32,7 @@ from common.wire import (
 )
 from core.parts import part_source
 from tests.integration.conftest import FAST, Harness, in_process_plan, submit_request
-from vantage.certs import credentials, init, issue
+from vantage.certs import credentials, init, issue, revoke
 from vantage.cluster import GroupSpec, LocalCluster, free_port
 from vantage.replay import load_records, timeline
 
@@ -288,3 +289,28 @@ def test_an_error_reply_of_the_dispatcher_reaches_only_the_asker(secure: Harness
         timeout_s=30,
     )
     assert secure.client.wait(ok.job_id, timeout_s=120).state == "done"
+
+
+def test_a_revoked_certificate_is_denied_everything_after_a_router_restart(
+    secure: Harness, certs: Path, tmp_path: Path
+) -> None:
+    """Revoked, the thief's name has no rule once the router restarts; its kept copy of the
+    key still completes the TLS handshake (zenoh has no revocation list) but nothing else."""
+    cn = f"{NS}.worker.thief"
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    for name in ("ca.pem", f"{cn}.pem", f"{cn}.key"):
+        shutil.copy2(certs / name, kept / name)
+    revoke(certs, cn)
+    secure.cluster.kill("router")  # the supervisor restarts it: the ACL is rebuilt
+    time.sleep(1.0)
+    job = secure.submit("cylinder", FAST.model_copy(update={"seed": 13}))  # clients reconnect
+    tls, _ = credentials(kept, "worker", NS, cn)
+    thief = open_bus(
+        BusConfig(namespace=NS, connect=(secure.cluster.spec.endpoint,), identity=cn, tls=tls)
+    )
+    try:
+        _denied(thief, thief.keys.lease, b'{"v":1,"worker_id":"x","stages":["fov"]}')
+    finally:
+        thief.close()
+    assert secure.client.wait(job, timeout_s=180).state == "done"

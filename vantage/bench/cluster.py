@@ -3,12 +3,14 @@
 A local cluster (router, dispatcher, N segmenters, one viewpoint worker, all on loopback) plans
 a part; measured are the plan time, the stage spans and the spread of the fov shards read from
 the job's events, the queue's overhead per shard, the throughput of small jobs, and whether the
-plan equals the in-process one.
+plan equals the in-process one. With ``secure``, each segmenter count also runs on a cluster with
+mutual TLS and access control (certificates made for the run), compared with the plaintext one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import tempfile
 import time
@@ -32,7 +34,7 @@ from vantage.bench.timeline import EventLog, missed, timeline
 
 if TYPE_CHECKING:
     from vantage.client import Client
-    from vantage.cluster import GroupSpec
+    from vantage.cluster import GroupSpec, LocalCluster
 
 __all__ = ["CLUSTER_TARGETS", "bench_cluster"]
 
@@ -42,6 +44,20 @@ CLUSTER_TARGETS: dict[str, float] = {
     "speedup_2_vs_1_segmenters_min": 1.7,
     #: queue cost per fov shard (ms)
     "queue_overhead_ms_per_shard_max": 2.0,
+    #: plan time on a secure cluster ÷ on a plaintext one, same segmenters (hollow cylinder)
+    "secure_plan_time_ratio_max": 1.10,
+}
+
+#: The namespace of every benchmarked cluster (and of the secure runs' certificates).
+_NAMESPACE = "bench"
+
+#: The figures a secure run is compared on with its plaintext twin, by their keys in a run.
+_COMPARED: dict[str, tuple[str, ...]] = {
+    "plan_seconds": ("plan_seconds",),
+    "queue_overhead_ms_per_shard": ("queue_overhead_ms_per_shard",),
+    "status_rtt_ms_median": ("probe", "status_rtt_ms_median"),
+    "lease_rtt_ms_median": ("probe", "lease_rtt_ms_median"),
+    "start_to_serving_s": ("start_to_serving_s",),
 }
 
 _CLUSTER_NOTES = {
@@ -56,8 +72,13 @@ _CLUSTER_NOTES = {
     "lease_gap_ms_median": "median, over consecutive fov shards of one segmenter, of the time "
     "from one completion to its next lease: the queue turnaround a shard pays",
     "probe": "round trips from this process through the router to the dispatcher on an idle "
-    "queue, median of N: a status request, and a lease with wait_ms=0 that finds no work",
+    "queue, median of N: a status request (as the client), and a lease with wait_ms=0 that "
+    "finds no work (on a second session, as the worker identity)",
     "tiny_jobs": "small jobs submitted back to back; jobs_per_s = jobs / (last end − first submit)",
+    "same_plan_as_in_process": "every run's plan, plaintext and secure, byte for byte",
+    "secure": "with --secure: per segmenter count, a cluster with mutual TLS and access control "
+    "(certificates by vantage.certs.init in a temporary directory) run right after the plaintext "
+    "one; plan_time_ratio = secure ÷ plaintext plan seconds, *_diff_ms = secure − plaintext",
 }
 
 
@@ -71,10 +92,12 @@ def bench_cluster(
     probe_iterations: int = 50,
     log_dir: Path | None = None,
     audit: bool = False,
+    secure: bool = False,
 ) -> dict[str, Any]:
     """Plan ``part`` on a local cluster per segmenter count; the measurements as JSON.
 
     The plan is also made in process first: its bytes are what every cluster must return.
+    With ``secure``, each count also runs on a secure cluster, right after the plaintext one.
     """
     from core.parts import load_source, part_source
 
@@ -82,20 +105,26 @@ def bench_cluster(
     settings = settings or PlanSettings()
     source = part_source(part, None)
     in_process, expected = _in_process(load_source(source), camera, settings)
-    runs = [
-        _bench_one_cluster(
-            n,
-            source,
-            camera,
-            settings,
-            expected_plan=expected,
-            tiny_jobs=tiny_jobs,
-            probe_iterations=probe_iterations,
-            log_dir=log_dir,
-            audit=audit,
-        )
-        for n in segmenters
-    ]
+    run = functools.partial(
+        _bench_one_cluster,
+        source=source,
+        camera=camera,
+        settings=settings,
+        expected_plan=expected,
+        tiny_jobs=tiny_jobs,
+        probe_iterations=probe_iterations,
+        log_dir=log_dir,
+        audit=audit,
+    )
+    runs: list[dict[str, Any]] = []
+    secure_runs: list[dict[str, Any]] = []
+    with contextlib.ExitStack() as stack:
+        certs = _bench_certs(stack) if secure else None
+        for n in segmenters:
+            runs.append(run(n))
+            if certs is not None:
+                secure_runs.append(run(n, certs=certs))
+    compared = _secure_vs_plain(runs, secure_runs) if secure else None
     by_n = {r["segmenters"]: r for r in runs}
     speedup = (
         round(by_n[1]["plan_seconds"] / by_n[2]["plan_seconds"], 3)
@@ -110,11 +139,59 @@ def bench_cluster(
         "in_process": in_process,
         "runs": runs,
         "speedup_1_to_2_segmenters": speedup,
-        "same_plan_as_in_process": all(r["same_plan_as_in_process"] for r in runs),
+        **({"secure_runs": secure_runs, "secure": compared} if compared else {}),
+        "same_plan_as_in_process": all(r["same_plan_as_in_process"] for r in (*runs, *secure_runs)),
         "targets": CLUSTER_TARGETS,
-        "meets_targets": _meets_targets(runs, speedup),
+        "meets_targets": _meets_targets(runs, speedup, compared),
         "notes": _CLUSTER_NOTES,
     }
+
+
+def _bench_certs(stack: contextlib.ExitStack) -> Path:
+    """A CA, the router's pair and a ``local`` identity per role for the bench's namespace,
+    in a temporary directory removed when ``stack`` closes."""
+    from vantage.certs import init
+
+    tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-bench-certs-"))
+    directory = Path(tmp) / "certs"
+    init(directory, namespaces=(_NAMESPACE,))
+    return directory
+
+
+def _secure_vs_plain(
+    runs: list[dict[str, Any]], secure_runs: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """Per segmenter count, the secure run's figures next to the plaintext run's, and the cost."""
+    rows: list[dict[str, Any]] = []
+    for plain, sec in zip(runs, secure_runs, strict=True):
+        row: dict[str, Any] = {"segmenters": sec["segmenters"]}
+        for name, path in _COMPARED.items():
+            row[name] = {"plain": _figure(plain, path), "secure": _figure(sec, path)}
+        row["plan_time_ratio"] = round(sec["plan_seconds"] / plain["plan_seconds"], 3)
+        row["overhead_diff_ms_per_shard"] = _diff(row["queue_overhead_ms_per_shard"])
+        row["status_rtt_diff_ms"] = _diff(row["status_rtt_ms_median"])
+        row["lease_rtt_diff_ms"] = _diff(row["lease_rtt_ms_median"])
+        row["same_plan_as_in_process"] = sec["same_plan_as_in_process"]
+        rows.append(row)
+    return {
+        "runs": rows,
+        "worst_plan_time_ratio": max((r["plan_time_ratio"] for r in rows), default=None),
+        "same_plan_as_in_process": all(r["same_plan_as_in_process"] for r in rows),
+    }
+
+
+def _figure(run: dict[str, Any], path: tuple[str, ...]) -> Any:
+    """The figure of ``run`` at ``path`` (keys into nested dicts)."""
+    value: Any = run
+    for key in path:
+        value = value[key]
+    return value
+
+
+def _diff(pair: dict[str, float | None]) -> float | None:
+    """Secure minus plaintext (None when either was not measured)."""
+    plain, secure = pair["plain"], pair["secure"]
+    return None if plain is None or secure is None else round(secure - plain, 3)
 
 
 def _in_process(
@@ -136,7 +213,9 @@ def _in_process(
     return figures, reference.plan.to_json()
 
 
-def _meets_targets(runs: list[dict[str, Any]], speedup: float | None) -> dict[str, bool | None]:
+def _meets_targets(
+    runs: list[dict[str, Any]], speedup: float | None, secure: dict[str, Any] | None
+) -> dict[str, bool | None]:
     """Which of `CLUSTER_TARGETS` the runs meet (None: not measured)."""
     overheads = [r["queue_overhead_ms_per_shard"] for r in runs]
     worst_overhead = max((o for o in overheads if o is not None), default=None)
@@ -148,6 +227,9 @@ def _meets_targets(runs: list[dict[str, Any]], speedup: float | None) -> dict[st
         else speedup >= CLUSTER_TARGETS["speedup_2_vs_1_segmenters_min"],
         "queue_overhead_from_fov_span": None if worst_overhead is None else worst_overhead < limit,
         "queue_overhead_from_probe": worst_lease < limit,
+        "secure_plan_time": None
+        if secure is None
+        else secure["worst_plan_time_ratio"] <= CLUSTER_TARGETS["secure_plan_time_ratio_max"],
     }
 
 
@@ -162,24 +244,24 @@ def _bench_one_cluster(
     probe_iterations: int,
     log_dir: Path | None,
     audit: bool = False,
+    certs: Path | None = None,
 ) -> dict[str, Any]:
     """Start a cluster of ``segmenters`` segmenters, measure it, stop it (also on errors).
 
-    With ``audit``, every process records its bus traffic to MCAP (to measure its cost)."""
-    from common.bus import BusConfig, open_bus
+    With ``audit``, every process records its bus traffic to MCAP (to measure its cost); with
+    ``certs``, the cluster is secure and this process joins it with their client identity."""
+    from common.bus import open_bus
     from vantage.client import Client
     from vantage.cluster import LocalCluster
 
     with contextlib.ExitStack() as stack:
         data_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="vantage-bench-")))
-        spec = _group_spec(segmenters, data_dir, log_dir=log_dir, audit=audit)
+        spec = _group_spec(segmenters, data_dir, log_dir=log_dir, audit=audit, certs=certs)
         cluster = LocalCluster(spec)
         stack.callback(cluster.stop)  # registered first: a failed start still stops its children
         t = time.perf_counter()
         cluster.start()
-        bus = stack.enter_context(
-            open_bus(BusConfig(namespace=spec.namespace, connect=(spec.endpoint,)))
-        )
+        bus = stack.enter_context(open_bus(cluster.bus_config("client")))
         log = EventLog()
         bus.subscribe(bus.keys.events_of(), log.receive)
         client = Client(bus)
@@ -198,7 +280,7 @@ def _bench_one_cluster(
             "events": len(events),
             "events_seen_by_wait": len(seen),
             "events_missed_by_wait": missed(events, seen),
-            "probe": probe(bus, client, job, probe_iterations),
+            "probe": _probe(cluster, client, job, probe_iterations),
             "tiny_jobs": tiny_throughput(client, log, camera, tiny_jobs, segmenters)
             if tiny_jobs
             else None,
@@ -206,6 +288,7 @@ def _bench_one_cluster(
         restarts = {n: c.restarts for n, c in cluster.children.items() if c.restarts}
     return {
         "segmenters": segmenters,
+        "secure": certs is not None,
         "start_to_serving_s": round(serving_s, 3),
         "warm_up": warm,
         **timed,
@@ -216,19 +299,33 @@ def _bench_one_cluster(
     }
 
 
-def _group_spec(segmenters: int, data_dir: Path, *, log_dir: Path | None, audit: bool) -> GroupSpec:
-    """The benchmarked group: a free port, its queue, cells (and audit trail) under ``data_dir``."""
+def _group_spec(
+    segmenters: int, data_dir: Path, *, log_dir: Path | None, audit: bool, certs: Path | None
+) -> GroupSpec:
+    """The benchmarked group: a free port, its queue, cells (and audit trail) under ``data_dir``;
+    secure with the certificates in ``certs``."""
     from vantage.cluster import GroupSpec, free_port
 
+    logs = f"{'secure-' if certs else ''}segmenters-{segmenters}"
     return GroupSpec(
         port=free_port(),
-        namespace="bench",
+        namespace=_NAMESPACE,
         data_dir=data_dir,
         robot_dir=data_dir / "robot",
         segmenters=segmenters,
-        log_dir=log_dir / f"segmenters-{segmenters}" if log_dir else None,
+        log_dir=log_dir / logs if log_dir else None,
         audit_dir=data_dir / "audit" if audit else None,
+        secure=certs,
     )
+
+
+def _probe(cluster: LocalCluster, client: Client, job: str, iterations: int) -> dict[str, Any]:
+    """The probe's round trips; its leases go on a second session with the cluster's worker
+    identity, since on a secure cluster only a worker may ask for a lease."""
+    from common.bus import open_bus
+
+    with open_bus(cluster.bus_config("worker")) as worker_bus:
+        return probe(worker_bus, client, job, iterations)
 
 
 def _idle_cpu(pids: list[int]) -> dict[str, float] | None:

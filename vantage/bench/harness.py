@@ -155,8 +155,9 @@ def warm_up_cluster(
     }
 
 
-def probe(bus: Any, client: Any, job: str, iterations: int) -> dict[str, Any]:
-    """Median round trips on an idle queue: a status request, and a lease that finds no work."""
+def probe(lease_bus: Any, client: Any, job: str, iterations: int) -> dict[str, Any]:
+    """Median round trips on an idle queue: a status request by ``client``, and a lease that
+    finds no work, sent on ``lease_bus`` (a worker's session: a client may not lease)."""
     from common.wire import LeaseReply, LeaseRequest
 
     status_ms, lease_ms, took = [], [], 0
@@ -167,7 +168,7 @@ def probe(bus: Any, client: Any, job: str, iterations: int) -> dict[str, Any]:
     request = LeaseRequest(worker_id="bench-probe", stages=("fov",), wait_ms=0)
     for _ in range(iterations):
         t = time.perf_counter()
-        reply = bus.request(bus.keys.lease, request, LeaseReply, timeout_s=5.0)
+        reply = lease_bus.request(lease_bus.keys.lease, request, LeaseReply, timeout_s=5.0)
         lease_ms.append((time.perf_counter() - t) * 1e3)
         took += reply.task is not None
 

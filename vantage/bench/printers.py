@@ -177,12 +177,19 @@ def print_methods(rows: list[dict[str, Any]]) -> None:
     _print_table("vantage bench: methods and footprints side by side", columns, cells)
 
 
+def _f(value: float | None, spec: str = ".3f") -> str:
+    """A figure as text ('–' when not measured)."""
+    return "–" if value is None else format(value, spec)
+
+
+def _verdict(ok: bool | None) -> str:
+    """A target's verdict as text."""
+    return "n/a" if ok is None else ("met" if ok else "NOT met")
+
+
 def print_cluster(result: dict[str, Any]) -> None:
-    """The cluster table, one row per segmenter count, then the verdict on the targets."""
-
-    def f(value: float | None, spec: str = ".3f") -> str:
-        return "–" if value is None else format(value, spec)
-
+    """The cluster table, one row per segmenter count, the verdict on the targets, and with
+    ``--secure`` the secure runs against the plaintext ones."""
     columns = (
         "segmenters",
         "plan s",
@@ -203,16 +210,16 @@ def print_cluster(result: dict[str, Any]) -> None:
         cells.append(
             [
                 str(r["segmenters"]),
-                f(r["plan_seconds"]),
-                *(f(r["stages"].get(s, {}).get("span_s")) for s in JOB_STAGES),
+                _f(r["plan_seconds"]),
+                *(_f(r["stages"].get(s, {}).get("span_s")) for s in JOB_STAGES),
                 str(r["fov_shards"]),
                 " ".join(str(n) for n in r["fov_shards_by_worker"].values()),
-                f(r["queue_overhead_ms_per_shard"], ".2f"),
-                f(r["lease_gap_ms_median"], ".2f"),
-                f(r["probe"]["status_rtt_ms_median"], ".2f"),
-                f(r["probe"]["lease_rtt_ms_median"], ".2f"),
-                f(tiny["jobs_per_s"], ".2f") if tiny else "–",
-                f((r["cpu_during_plan"] or {}).get("other_load_cores"), ".2f"),
+                _f(r["queue_overhead_ms_per_shard"], ".2f"),
+                _f(r["lease_gap_ms_median"], ".2f"),
+                _f(r["probe"]["status_rtt_ms_median"], ".2f"),
+                _f(r["probe"]["lease_rtt_ms_median"], ".2f"),
+                _f(tiny["jobs_per_s"], ".2f") if tiny else "–",
+                _f((r["cpu_during_plan"] or {}).get("other_load_cores"), ".2f"),
                 "yes" if r["same_plan_as_in_process"] else "NO",
             ]
         )
@@ -225,17 +232,63 @@ def print_cluster(result: dict[str, Any]) -> None:
         cells,
     )
     targets, meets = result["targets"], result["meets_targets"]
-
-    def verdict(ok: bool | None) -> str:
-        return "n/a" if ok is None else ("met" if ok else "NOT met")
-
     _console().print(
-        f"speedup 1→2 segmenters: {f(result['speedup_1_to_2_segmenters'], '.2f')}× "
+        f"speedup 1→2 segmenters: {_f(result['speedup_1_to_2_segmenters'], '.2f')}× "
         f"(target ≥ {targets['speedup_2_vs_1_segmenters_min']}× on 2 cores: "
-        f"{verdict(meets['speedup'])}); queue overhead per shard target < "
+        f"{_verdict(meets['speedup'])}); queue overhead per shard target < "
         f"{targets['queue_overhead_ms_per_shard_max']} ms: from fov span "
-        f"{verdict(meets['queue_overhead_from_fov_span'])}, from probe "
-        f"{verdict(meets['queue_overhead_from_probe'])}; same plan as in process: "
+        f"{_verdict(meets['queue_overhead_from_fov_span'])}, from probe "
+        f"{_verdict(meets['queue_overhead_from_probe'])}; same plan as in process: "
         f"{result['same_plan_as_in_process']}",
+        highlight=False,
+    )
+    if "secure" in result:
+        _print_secure(result)
+
+
+def _print_secure(result: dict[str, Any]) -> None:
+    """``--secure``: per segmenter count, plaintext → secure figures, the cost, the verdict."""
+
+    def pair(r: dict[str, Any], key: str, spec: str) -> str:
+        return f"{_f(r[key]['plain'], spec)} → {_f(r[key]['secure'], spec)}"
+
+    columns = (
+        "segmenters",
+        "plan s",
+        "ratio",
+        "ovh ms/shard",
+        "Δ ovh ms",
+        "status ms",
+        "lease ms",
+        "serving s",
+        "same plan",
+    )
+    secure = result["secure"]
+    cells = [
+        [
+            str(r["segmenters"]),
+            pair(r, "plan_seconds", ".3f"),
+            f"{r['plan_time_ratio']:.3f}",
+            pair(r, "queue_overhead_ms_per_shard", ".2f"),
+            _f(r["overhead_diff_ms_per_shard"], "+.2f"),
+            pair(r, "status_rtt_ms_median", ".2f"),
+            pair(r, "lease_rtt_ms_median", ".2f"),
+            pair(r, "start_to_serving_s", ".2f"),
+            "yes" if r["same_plan_as_in_process"] else "NO",
+        ]
+        for r in secure["runs"]
+    ]
+    _print_table(
+        f"vantage bench --cluster --secure: {result['part']}, plaintext → mutual TLS + access "
+        "control",
+        columns,
+        cells,
+    )
+    limit = result["targets"]["secure_plan_time_ratio_max"]
+    _console().print(
+        f"secure ÷ plaintext plan time, worst: {_f(secure['worst_plan_time_ratio'], '.3f')} "
+        f"(target ≤ {limit} on the hollow cylinder: "
+        f"{_verdict(result['meets_targets']['secure_plan_time'])}); secure plans same as in "
+        f"process: {secure['same_plan_as_in_process']}",
         highlight=False,
     )

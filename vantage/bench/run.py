@@ -81,6 +81,7 @@ def _run_cluster(
             camera=camera,
             log_dir=args.log_dir,
             audit=args.audit,
+            secure=args.secure,
         ),
     }
     print_cluster(result["cluster"])
