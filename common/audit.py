@@ -73,6 +73,7 @@ _REPLIES: dict[str, type[wire.Message]] = {
     "lease": wire.LeaseReply,
     "complete": wire.LeaseReply,
     "fail": wire.Ack,
+    "heartbeat": wire.HeartbeatReply,
     "status": wire.JobStatus,
     "cancel": wire.Ack,
     "result": wire.ResultReply,

@@ -30,6 +30,7 @@ __all__ = [
     "Event",
     "FailRequest",
     "Heartbeat",
+    "HeartbeatReply",
     "JobStatus",
     "LeaseReply",
     "LeaseRequest",
@@ -121,6 +122,14 @@ class Heartbeat(Message):
     lease_ids: tuple[str, ...]
 
 
+class HeartbeatReply(Message):
+    """The dispatcher's answer to a heartbeat: the lease ids it no longer holds for this
+    worker (the job was cancelled, the lease expired or was taken back), whose tasks the
+    worker should stop at once."""
+
+    lost: tuple[str, ...] = ()
+
+
 class CompleteRequest(Message):
     """The result of a leased task: blob hashes by name plus small JSON facts."""
 
@@ -165,6 +174,9 @@ class JobStatus(Message):
     error: str | None = None
     #: Seconds since the submit: until now while running, until the job ended otherwise.
     elapsed_s: float | None = None
+    #: Why the dispatcher cannot write its queue now (disk full, read-only, database down);
+    #: the job waits, and resumes by itself when the storage is back.
+    storage_error: str | None = None
 
 
 class ResultReply(Message):
@@ -239,6 +251,8 @@ class ErrorReply(Message):
         "conflict",
         #: The sender's identity may not ask this of this namespace (a secure cluster).
         "forbidden",
+        #: The dispatcher cannot write its queue now; nothing was recorded: retry later.
+        "storage_unavailable",
         #: A job whose estimated work exceeds the dispatcher's admission limits.
         "over_limit",
     ]

@@ -25,6 +25,7 @@ from typing import Any, Protocol, TypeVar
 
 from common.bus import Bus, BusConfig, NoReplyError, open_bus
 from common.errors import VantageError
+from common.task_process import TaskInterruptedError, TaskProcess
 from common.wire import (
     INLINE_BLOB_BYTES,
     Ack,
@@ -33,6 +34,7 @@ from common.wire import (
     ErrorReply,
     FailRequest,
     Heartbeat,
+    HeartbeatReply,
     LeaseReply,
     LeaseRequest,
     Stage,
@@ -155,8 +157,17 @@ class _BlobCache:
 class Worker:
     """Runs leased tasks of its stages through ``compute`` until stopped."""
 
-    def __init__(self, bus: Bus, config: WorkerConfig, compute: Compute) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        config: WorkerConfig,
+        compute: Compute,
+        *,
+        process: TaskProcess | None = None,
+    ) -> None:
         self.bus, self.config, self.compute = bus, config, compute
+        #: Where tasks are computed when they must be stoppable at once; None is in process.
+        self.process = process
         #: The configured name plus this process's id: a restarted worker is a new
         #: incarnation, so the departure of the old one never takes back the new one's leases.
         self.worker_id = f"{config.worker_id}.{os.getpid()}"
@@ -166,11 +177,34 @@ class Worker:
         self._cache = _BlobCache(config.cache_bytes)
         self._held: dict[str, float] = {}  # lease id -> heartbeat interval (s)
         self._held_lock = threading.Lock()
+        #: Lease ids the dispatcher said it no longer holds for us (heartbeat replies).
+        self._lost: set[str] = set()
+        self._abort = threading.Event()  # stop the task in hand now, without draining
         self.counts = WorkerCounts()
 
     def stop(self) -> None:
         """Stop leasing; the task in hand is finished first."""
         self._stopping.set()
+
+    def abort(self) -> None:
+        """Stop leasing and stop the task in hand now (in a task process); its lease is given
+        back when this worker's session closes."""
+        self._abort.set()
+        self._stopping.set()
+
+    def _why_stop(self, task: TaskLease) -> str | None:
+        """Why the task in hand must stop now, if it must."""
+        if task.lease_id in self._lost:
+            return "its lease is no longer held (the job was cancelled, or the lease lapsed)"
+        if self._abort.is_set():
+            return "the worker was told to stop now"
+        return None
+
+    def _compute(self, task: TaskLease) -> TaskResult:
+        """Compute a task, in the task process when there is one (so it can be stopped)."""
+        if self.process is None:
+            return self.compute(task, self._fetch)
+        return self.process.run(task, self._fetch, lambda: self._why_stop(task))
 
     def run(self) -> None:
         """Lease and run tasks until `stop` is called."""
@@ -225,7 +259,7 @@ class Worker:
             try:
                 if self.config.task_delay_ms:
                     time.sleep(self.config.task_delay_ms / 1000)
-                result = self.compute(task, self._fetch)
+                result = self._compute(task)
                 small = {n: d for n, d in result.blobs.items() if len(d) <= INLINE_BLOB_BYTES}
                 outputs = {
                     name: self._put_blob(data, task.task_id)
@@ -245,6 +279,8 @@ class Worker:
                     ),
                     LeaseReply if more is not None else Ack,
                 )
+            except TaskInterruptedError as exc:  # nothing to answer: the lease is not ours
+                log.warning("%s", exc)
             except NoReplyError as exc:  # a blob put or fetch gave up: not the task's fault
                 log.error(
                     "gave up on %s: %s; its lease lapses and it is requeued", task.task_id, exc
@@ -257,6 +293,7 @@ class Worker:
         finally:
             with self._held_lock:
                 self._held.pop(task.lease_id, None)
+                self._lost.discard(task.lease_id)
         return answer.task if isinstance(answer, LeaseReply) else None
 
     def _report_failure(self, task: TaskLease, exc: Exception, *, retryable: bool) -> None:
@@ -265,7 +302,7 @@ class Worker:
         failure = FailRequest(
             lease_id=task.lease_id,
             task_id=task.task_id,
-            error_type=type(exc).__name__,
+            error_type=getattr(exc, "error_type", type(exc).__name__),
             message=str(exc),
             retryable=retryable,
         )
@@ -362,12 +399,14 @@ class Worker:
                 held = dict(self._held)
             if held:
                 try:  # a query, not a put: lease ids reach the dispatcher and no one else
-                    self.bus.request(
+                    beat = self.bus.request(
                         self.keys.heartbeat,
                         Heartbeat(worker_id=self.worker_id, lease_ids=tuple(held)),
-                        Ack,
+                        HeartbeatReply,
                         timeout_s=max(min(held.values()), 1.0),
                     )
+                    with self._held_lock:
+                        self._lost.update(lease for lease in beat.lost if lease in self._held)
                 except Exception:  # a failed beat must not end the beating; the TTL has slack
                     log.exception("heartbeat failed")
             # beat as often as the tightest lease needs; idle, just watch for new leases
@@ -383,10 +422,13 @@ def _unbound(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
     raise RuntimeError("worker compute used before the factory made it")
 
 
-def _stop_on(event: threading.Event, worker: Worker) -> None:
-    """Stop ``worker`` once ``event`` is set (a shutdown signal arrived)."""
+def _stop_on(event: threading.Event, urgent: threading.Event, worker: Worker) -> None:
+    """Stop ``worker`` once ``event`` is set (a first shutdown signal: drain), and abort it
+    once ``urgent`` is (a second one: stop the task in hand now)."""
     event.wait()
     worker.stop()
+    urgent.wait()
+    worker.abort()
 
 
 def run_worker(
@@ -394,32 +436,43 @@ def run_worker(
     compute: Compute | None = None,
     *,
     factory: Callable[[Bus, Worker], Compute] | None = None,
+    isolated: bool = False,
 ) -> int:
-    """Run a worker until SIGTERM or SIGINT, then drain and close.
+    """Run a worker until SIGTERM or SIGINT, then drain and close; a second signal stops the
+    task in hand at once.
 
     Give ``compute``, or a ``factory`` that makes it from the open bus and the worker, for a
-    stage that also publishes beside its results (the robot bridge).
+    stage that also publishes beside its results (the robot bridge). With ``isolated``,
+    ``compute`` (picklable) runs in a `TaskProcess`, so that a cancel or a lost lease stops
+    its task within a heartbeat, and heartbeats never wait on a C extension's GIL.
     """
     if (compute is None) == (factory is None):
         raise ValueError("give compute or factory, not both or neither")
+    if isolated and compute is None:
+        raise ValueError("an isolated worker needs a picklable compute, not a factory")
     from common.audit import AuditRecorder
-    from common.signals import shutdown_event
+    from common.signals import shutdown_event, urgent_event
 
-    stop = shutdown_event()
+    stop, urgent = shutdown_event(), urgent_event()
     recorder = (
         AuditRecorder(config.audit_dir, f"{config.worker_id}.{os.getpid()}")
         if config.audit_dir
         else None
     )
+    process = TaskProcess(compute) if isolated and compute is not None else None
     try:
+        if process is not None:
+            process.start()  # its imports overlap the session's start
         with open_bus(config.bus, recorder) as bus:
-            worker = Worker(bus, config, compute or _unbound)
+            worker = Worker(bus, config, compute or _unbound, process=process)
             if factory is not None:
                 worker.compute = factory(bus, worker)
-            watcher = threading.Thread(target=_stop_on, args=(stop, worker), daemon=True)
+            watcher = threading.Thread(target=_stop_on, args=(stop, urgent, worker), daemon=True)
             watcher.start()
             worker.run()
     finally:
+        if process is not None:
+            process.close()
         if recorder is not None:
             recorder.close()
     return 0

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import base64
 import binascii
+import errno
 import hashlib
 import json
 import logging
+import sqlite3
 import threading
 import time
 from collections import OrderedDict, deque
@@ -36,6 +38,7 @@ from common.wire import (
     Event,
     FailRequest,
     Heartbeat,
+    HeartbeatReply,
     JobStatus,
     LeaseReply,
     LeaseRequest,
@@ -59,6 +62,9 @@ log = logging.getLogger("vantage.dispatcher")
 
 #: Accepted completes and fails remembered by lease id, so a retry gets the same reply.
 ANSWERS_KEPT = 4096
+
+#: The verbs whose handling writes the store: one that succeeds shows the storage works.
+_WRITES = frozenset({"submit", "complete", "fail", "heartbeat", "cancel", "redrive", "blob-put"})
 
 #: The roles that may ask each verb on a secure bus; the router's access control already says
 #: so (`common.acl`), and the dispatcher checks again rather than trust one configuration.
@@ -127,6 +133,8 @@ class Dispatcher:
         self._answered: OrderedDict[str, tuple[Message, float]] = OrderedDict()
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="dispatcher-tick", daemon=True)
+        #: Why the store cannot be written now, or None: said once per change in the log.
+        self._storage_error: str | None = None
 
     def start(self) -> None:
         """Declare every queryable and subscriber, and start expiring leases."""
@@ -202,14 +210,41 @@ class Dispatcher:
                         )
                     )
                 answer = handle(request, who)
+                if verb in _WRITES:
+                    self._storage_up()  # it was written: the storage takes writes again
             except WireError as exc:
                 answer = exc.reply
             except Exception as exc:  # a bug must not take the queue down: report it
-                log.exception("handler for %s failed", query.key_expr)
-                answer = ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
+                answer = self._failed(query, exc)
             reply(query, answer)
 
         return serve
+
+    def _failed(self, query: Any, exc: Exception) -> ErrorReply:
+        """The reply to a request whose handling raised: `storage_unavailable` when the store
+        cannot be written (said once in the log), else `internal` with the traceback logged."""
+        if storage_fault(exc):
+            self._storage_down(exc)
+            return ErrorReply(
+                error="storage_unavailable",
+                message=f"the dispatcher cannot write its queue ({exc}); nothing was recorded: "
+                "retry later, the dispatcher resumes by itself once its storage is back",
+            )
+        log.exception("handler for %s failed", query.key_expr)
+        return ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
+
+    def _storage_down(self, exc: Exception) -> None:
+        """Note that the store cannot be written; log it when that is news."""
+        why = f"{type(exc).__name__}: {exc}"
+        if why != self._storage_error:
+            log.error("storage unavailable (%s): requests are refused until it is back", why)
+        self._storage_error = why
+
+    def _storage_up(self) -> None:
+        """Note that the store works again; log it when it had not."""
+        if self._storage_error is not None:
+            log.warning("storage back after: %s; serving again", self._storage_error)
+        self._storage_error = None
 
     def _publish(self, outcome: Outcome) -> None:
         now = time.time_ns()
@@ -295,8 +330,7 @@ class Dispatcher:
                 deadline = time.time_ns() + request.wait_ms * 1_000_000
                 self._waiters.append(_Waiter(query, request, deadline))
         except Exception as exc:  # answer rather than leave the worker waiting for nothing
-            log.exception("lease for %s failed", request.worker_id)
-            reply(query, ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}"))
+            reply(query, self._failed(query, exc))
 
     def _try_lease(self, request: LeaseRequest) -> TaskLease | None:
         row = self.store.lease(request.stages, request.worker_id, self._ttl_ns, time.time_ns())
@@ -347,11 +381,17 @@ class Dispatcher:
                 self._waiters = keep
 
     def _heartbeat(self, beat: Heartbeat, who: str) -> Message:
-        """Extend the sender's leases named; a lease id another identity holds is not."""
-        self.store.heartbeat(
-            beat.lease_ids, f"{who}/{beat.worker_id}", self._ttl_ns, time.time_ns()
+        """Extend the sender's leases named (a lease id another identity holds is not), and
+        name those no longer held, so that their worker stops computing them at once."""
+        holder, now = f"{who}/{beat.worker_id}", time.time_ns()
+        if self.store.heartbeat(beat.lease_ids, holder, self._ttl_ns, now) == len(beat.lease_ids):
+            return HeartbeatReply()
+        lost = tuple(
+            lease
+            for lease in beat.lease_ids
+            if not self.store.heartbeat((lease,), holder, self._ttl_ns, now)
         )
-        return Ack()
+        return HeartbeatReply(lost=lost)
 
     def _worker_gone(self, token: str) -> None:
         """A worker's liveliness token dropped (it died): requeue its tasks at once, rather
@@ -429,6 +469,7 @@ class Dispatcher:
             part_name=job["part_name"],
             tasks=self.store.task_counts(job["id"]),
             error=job["error"],
+            storage_error=self._storage_error,
             elapsed_s=(
                 (time.time_ns() if job["state"] == "running" else job["updated_ns"])
                 - job["created_ns"]
@@ -507,10 +548,33 @@ class Dispatcher:
     def _tick(self) -> None:
         while not self._stop.wait(self.config.tick_s):
             try:
-                self._publish(self.store.expire(time.time_ns()))
+                expired = self.store.expire(time.time_ns())
+                if expired.events:  # it wrote: the storage takes writes
+                    self._storage_up()
+                self._publish(expired)
                 self._serve_waiters()
-            except Exception:  # keep ticking: a transient SQLite error must not stop expiry
-                log.exception("dispatcher tick failed")
+            except Exception as exc:  # keep ticking: a transient store error must not stop expiry
+                if storage_fault(exc):
+                    self._storage_down(exc)
+                else:
+                    log.exception("dispatcher tick failed")
+
+
+#: errno values of a file system that cannot take a write: full, read-only, failing.
+_STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EIO, errno.EDQUOT})
+
+
+def storage_fault(exc: BaseException) -> bool:
+    """Whether ``exc`` is the queue's storage failing (disk full or read-only, an I/O error,
+    the database server gone) rather than a bug in handling the request."""
+    if isinstance(exc, OSError) and not isinstance(exc, ConnectionError):
+        return exc.errno in _STORAGE_ERRNOS
+    if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
+        return True  # full, read-only, I/O error, malformed; not a constraint or a misuse
+    return type(exc).__module__.split(".")[0] == "psycopg" and type(exc).__name__ in (
+        "OperationalError",
+        "InterfaceError",
+    )
 
 
 def main(config: DispatcherConfig) -> int:

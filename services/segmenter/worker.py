@@ -9,16 +9,19 @@ from common.wire import TaskLease
 from common.worker import TaskResult, WorkerConfig, run_worker
 from core.stages import served_by
 
-__all__ = ["STAGES", "main"]
+__all__ = ["STAGES", "compute", "main"]
 
 STAGES = served_by("segmenter")
 
 
-def main(config: WorkerConfig) -> int:
-    """Serve segmentation tasks until SIGTERM; any number of segmenters may run at once."""
+def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
+    """One segmentation task (run in the worker's task process)."""
     from core.tasks import run_task
 
-    def compute(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
-        return run_task(task.stage, task.shard, task.blobs, fetch)
+    return run_task(task.stage, task.shard, task.blobs, fetch)
 
-    return run_worker(config, compute)
+
+def main(config: WorkerConfig) -> int:
+    """Serve segmentation tasks until SIGTERM; any number of segmenters may run at once.
+    Tasks run in a child process, so a cancel stops one at once."""
+    return run_worker(config, compute, isolated=True)
