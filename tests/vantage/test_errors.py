@@ -290,3 +290,10 @@ def test_an_unexpected_error_is_one_line_that_asks_for_a_report() -> None:
     assert problem.exit_code == 1
     assert problem.message.startswith("internal error (ZeroDivisionError: division by zero)")
     assert "--debug" in problem.message
+
+
+def test_a_bad_admission_limit_is_a_usage_error(capsys, tmp_path) -> None:
+    argv = ["dispatcher", "--max-sample-points", "-5", "--data-dir", str(tmp_path / "q")]
+    line = _fails(capsys, argv, 2)
+    assert "max_sample_points must be a positive number, got -5.0" in line
+    assert not (tmp_path / "q").exists()  # refused before any store was opened

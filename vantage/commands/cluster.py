@@ -18,6 +18,7 @@ from vantage.commands.plan_output import write_plan
 from vantage.options import bus_config, plan_settings
 
 if TYPE_CHECKING:
+    from core.admission import AdmissionLimits
     from vantage.cluster import GroupSpec
 
 __all__ = ["dispatcher", "router", "run", "up", "worker"]
@@ -34,7 +35,6 @@ def router(args: argparse.Namespace) -> int:
 
 def dispatcher(args: argparse.Namespace) -> int:
     """``vantage dispatcher``: the job queue until Ctrl-C."""
-    from core.admission import AdmissionLimits
     from services.dispatcher.retry import RetryPolicy
     from services.dispatcher.service import DispatcherConfig, main
 
@@ -45,9 +45,20 @@ def dispatcher(args: argparse.Namespace) -> int:
             lease_ttl_s=args.lease_ttl_s,
             policy=RetryPolicy(max_attempts=args.max_attempts),
             audit_dir=args.audit_dir,
-            limits=AdmissionLimits(args.max_sample_points, args.max_viewpoints),
+            limits=_limits(args),
         )
     )
+
+
+def _limits(args: argparse.Namespace) -> AdmissionLimits:
+    """The admission limits given, or a usage error saying which value is wrong."""
+    from core.admission import AdmissionLimits
+    from vantage.commands.errors import CommandError
+
+    try:
+        return AdmissionLimits(args.max_sample_points, args.max_viewpoints)
+    except ValueError as exc:
+        raise CommandError(f"{exc} (--max-sample-points, --max-viewpoints)", usage=True) from None
 
 
 def worker(args: argparse.Namespace) -> int:

@@ -178,6 +178,11 @@ def describe_status(job: JobStatus) -> str:
         lines.append(line + (f", {rest}" if rest else ""))
     if job.error:
         lines.append(f"error: {job.error}")
+    if job.storage_error:
+        lines.append(
+            f"waiting: the dispatcher cannot write its queue ({job.storage_error}); the job "
+            "resumes by itself once its storage is back"
+        )
     return "\n".join(lines)
 
 
