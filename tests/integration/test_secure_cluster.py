@@ -274,6 +274,8 @@ def test_sigkill_of_a_segmenter_on_the_secure_cluster_loses_nothing(secure: Harn
     assert leased.worker_id is not None and leased.worker_id.startswith(f"{NS}.worker.local/")
     victim = "segmenter-0" if "segmenter-0" in leased.worker_id else "segmenter-1"
     secure.cluster.kill(victim)
+    requeued = secure.events.wait_for(lambda e: e.kind == "requeued" and e.job_id == job)
+    assert "liveliness lost" in (requeued.detail or "")  # caught at once, not by the lease TTL
     secure.client.wait(job, timeout_s=180)
     assert secure.client.result(job) == in_process_plan("cylinder", settings)
 
