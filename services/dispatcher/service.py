@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import base64
 import binascii
-import errno
 import hashlib
 import json
 import logging
-import sqlite3
 import threading
 import time
 from collections import OrderedDict, deque
@@ -54,7 +52,8 @@ from common.wire import (
 )
 from core.admission import AdmissionLimits, estimate_work, over_limit, part_area_mm2
 from services.dispatcher.retry import RetryPolicy
-from services.dispatcher.store import Outcome, Store
+from services.dispatcher.storage_health import StorageHealth, storage_fault
+from services.dispatcher.store import Outcome, Store, open_store
 
 __all__ = ["Dispatcher", "DispatcherConfig", "main"]
 
@@ -104,6 +103,9 @@ class DispatcherConfig:
     audit_dir: Path | None = None
     #: The most work one job may ask for; a bigger one is refused at submit (`over_limit`).
     limits: AdmissionLimits = field(default_factory=AdmissionLimits)
+    #: A ``postgresql://`` URL: the queue in that database, shared with other dispatchers;
+    #: None keeps it in SQLite in ``data_dir`` (one dispatcher).
+    store: str | None = None
 
     def __post_init__(self) -> None:
         if self.lease_ttl_s <= 4 * self.tick_s:
@@ -133,8 +135,7 @@ class Dispatcher:
         self._answered: OrderedDict[str, tuple[Message, float]] = OrderedDict()
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="dispatcher-tick", daemon=True)
-        #: Why the store cannot be written now, or None: said once per change in the log.
-        self._storage_error: str | None = None
+        self._storage = StorageHealth()
 
     def start(self) -> None:
         """Declare every queryable and subscriber, and start expiring leases."""
@@ -157,7 +158,7 @@ class Dispatcher:
         self.bus.serve(k.served("blob"), self._blob_get)
         self.bus.on_departure(f"{k.root}/alive/**", self._worker_gone)
         self._ticker.start()
-        log.info("dispatcher serving %s (data in %s)", k.root, self.store.path)
+        log.info("dispatcher serving %s (data in %s)", k.root, self.store.location)
 
     def stop(self) -> None:
         """Stop ticking and answer every held long poll with 'no task'."""
@@ -211,7 +212,7 @@ class Dispatcher:
                     )
                 answer = handle(request, who)
                 if verb in _WRITES:
-                    self._storage_up()  # it was written: the storage takes writes again
+                    self._storage.up()  # it was written: the storage takes writes again
             except WireError as exc:
                 answer = exc.reply
             except Exception as exc:  # a bug must not take the queue down: report it
@@ -224,7 +225,7 @@ class Dispatcher:
         """The reply to a request whose handling raised: `storage_unavailable` when the store
         cannot be written (said once in the log), else `internal` with the traceback logged."""
         if storage_fault(exc):
-            self._storage_down(exc)
+            self._storage.down(exc)
             return ErrorReply(
                 error="storage_unavailable",
                 message=f"the dispatcher cannot write its queue ({exc}); nothing was recorded: "
@@ -232,19 +233,6 @@ class Dispatcher:
             )
         log.exception("handler for %s failed", query.key_expr)
         return ErrorReply(error="internal", message=f"{type(exc).__name__}: {exc}")
-
-    def _storage_down(self, exc: Exception) -> None:
-        """Note that the store cannot be written; log it when that is news."""
-        why = f"{type(exc).__name__}: {exc}"
-        if why != self._storage_error:
-            log.error("storage unavailable (%s): requests are refused until it is back", why)
-        self._storage_error = why
-
-    def _storage_up(self) -> None:
-        """Note that the store works again; log it when it had not."""
-        if self._storage_error is not None:
-            log.warning("storage back after: %s; serving again", self._storage_error)
-        self._storage_error = None
 
     def _publish(self, outcome: Outcome) -> None:
         now = time.time_ns()
@@ -469,7 +457,7 @@ class Dispatcher:
             part_name=job["part_name"],
             tasks=self.store.task_counts(job["id"]),
             error=job["error"],
-            storage_error=self._storage_error,
+            storage_error=self._storage.error,
             elapsed_s=(
                 (time.time_ns() if job["state"] == "running" else job["updated_ns"])
                 - job["created_ns"]
@@ -550,31 +538,14 @@ class Dispatcher:
             try:
                 expired = self.store.expire(time.time_ns())
                 if expired.events:  # it wrote: the storage takes writes
-                    self._storage_up()
+                    self._storage.up()
                 self._publish(expired)
                 self._serve_waiters()
             except Exception as exc:  # keep ticking: a transient store error must not stop expiry
                 if storage_fault(exc):
-                    self._storage_down(exc)
+                    self._storage.down(exc)
                 else:
                     log.exception("dispatcher tick failed")
-
-
-#: errno values of a file system that cannot take a write: full, read-only, failing.
-_STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EIO, errno.EDQUOT})
-
-
-def storage_fault(exc: BaseException) -> bool:
-    """Whether ``exc`` is the queue's storage failing (disk full or read-only, an I/O error,
-    the database server gone) rather than a bug in handling the request."""
-    if isinstance(exc, OSError) and not isinstance(exc, ConnectionError):
-        return exc.errno in _STORAGE_ERRNOS
-    if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
-        return True  # full, read-only, I/O error, malformed; not a constraint or a misuse
-    return type(exc).__module__.split(".")[0] == "psycopg" and type(exc).__name__ in (
-        "OperationalError",
-        "InterfaceError",
-    )
 
 
 def main(config: DispatcherConfig) -> int:
@@ -583,7 +554,7 @@ def main(config: DispatcherConfig) -> int:
     from common.signals import shutdown_event, wait_for_shutdown
 
     shutdown_event()  # handlers before serving: a SIGTERM once a client is answered must drain
-    store = Store(config.data_dir, policy=config.policy)
+    store = open_store(config.store or config.data_dir, policy=config.policy)
     recorder = AuditRecorder(config.audit_dir, "dispatcher") if config.audit_dir else None
     try:
         with open_bus(config.bus, recorder) as bus:
