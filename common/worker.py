@@ -1,8 +1,10 @@
 """The worker loop every stage worker shares: lease, heartbeat, compute, store outputs, complete.
 
 A worker pulls work with a long-polled lease query, so any number of workers share a queue
-without a broker. While it computes, a thread heartbeats its lease. On SIGTERM it stops leasing,
-finishes (and heartbeats) what it holds, then closes its session. Blobs it fetched are cached,
+without a broker. While it computes, a thread heartbeats its lease; a heartbeat's reply names
+the leases lost (a cancel), and a task computed in a `TaskProcess` is then stopped at once. On
+SIGTERM it stops leasing, finishes (and heartbeats) what it holds, then closes its session; a
+second SIGTERM stops the task in hand. Blobs it fetched are cached,
 so a worker reads the mesh and sample of a job once however many shards it runs. A finished
 result is kept: its complete is sent again under the same lease, with backoff, until the
 dispatcher accepts it or refuses it for good; lost transport is counted apart from task errors.

@@ -92,9 +92,8 @@ class DispatcherConfig:
 
     bus: BusConfig
     data_dir: Path
-    #: A lease lapses this long after the last heartbeat (s): longer than any stretch a C
-    #: extension holds a worker's GIL (its heartbeat thread waits meanwhile). A dead worker is
-    #: caught sooner, by its liveliness token.
+    #: A lease lapses this long after the last heartbeat (s), which catches a worker that
+    #: hangs; a dead worker is caught sooner, by its liveliness token.
     lease_ttl_s: float = 30.0
     #: How often leases are checked for expiry and long polls for their deadline (s).
     tick_s: float = 0.05
