@@ -272,6 +272,14 @@ def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
         help="with --cluster: small jobs submitted at once for throughput (default: 10)",
     )
     bench.add_argument(
+        "--burst",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --cluster: also submit N large jobs at once, then 4 small ones, and report "
+        "job latency p50/p95 by class (default: 0, no burst)",
+    )
+    bench.add_argument(
         "--log-dir",
         type=Path,
         help="with --cluster: keep each cluster process's log here (default: discarded)",

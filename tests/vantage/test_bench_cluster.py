@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.cluster, pytest.mark.slow]
 
 def test_cluster_bench_measures_one_segmenter_and_matches_in_process() -> None:
     result = bench_cluster(
-        (1,), part="cylinder", settings=PlanSettings(points_per_fov=40), tiny_jobs=2
+        (1,), part="cylinder", settings=PlanSettings(points_per_fov=40), tiny_jobs=2, burst=2
     )
     assert result["same_plan_as_in_process"] is True
     assert result["targets"] == CLUSTER_TARGETS
@@ -42,6 +42,12 @@ def test_cluster_bench_measures_one_segmenter_and_matches_in_process() -> None:
     tiny = run["tiny_jobs"]
     assert tiny["jobs"] == tiny["done"] == 2
     assert tiny["jobs_per_s"] > 0 and tiny["seconds"] > 0
+    burst = run["burst"]
+    assert (burst["large_jobs"], burst["small_jobs"], burst["done"]) == (2, 4, 6)
+    assert 0 < burst["first_job_ended_s"] <= burst["makespan_s"]
+    assert burst["small"]["p50_s"] <= burst["small"]["p95_s"] <= burst["makespan_s"]
+    durability = run["durability"]
+    assert durability["commit_ms_full_median"] > 0 and durability["commits_per_shard"] >= 2
     assert run["child_restarts"] == {}
 
 

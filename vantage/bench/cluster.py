@@ -20,7 +20,9 @@ from typing import TYPE_CHECKING, Any
 from common.camera import CameraModel
 from common.models import PlanSettings
 from core.pipeline import plan_part
+from vantage.bench.durability import commit_cost
 from vantage.bench.harness import (
+    burst_latency,
     cpu_snapshot,
     cpu_use,
     loadavg,
@@ -75,6 +77,11 @@ _CLUSTER_NOTES = {
     "queue, median of N: a status request (as the client), and a lease with wait_ms=0 that "
     "finds no work (on a second session, as the worker identity)",
     "tiny_jobs": "small jobs submitted back to back; jobs_per_s = jobs / (last end − first submit)",
+    "durability": "a commit fsync'd (synchronous=FULL, as the dispatcher commits) against one "
+    "that is not (NORMAL), median of 200 in a scratch database beside the queue; per shard: "
+    "fsync ms × (lease + complete + one heartbeat per second busy)",
+    "burst": "N large jobs submitted at once, then 4 small ones: latency (submit to job end) by "
+    "class, p50/p95; with fair leasing a small job does not wait for the large ones before it",
     "same_plan_as_in_process": "every run's plan, plaintext and secure, byte for byte",
     "secure": "with --secure: per segmenter count, a cluster with mutual TLS and access control "
     "(certificates by vantage.certs.init in a temporary directory) run right after the plaintext "
@@ -88,6 +95,7 @@ def bench_cluster(
     part: str = "hollow_cylinder",
     settings: PlanSettings | None = None,
     tiny_jobs: int = 10,
+    burst: int = 0,
     camera: CameraModel | None = None,
     probe_iterations: int = 50,
     log_dir: Path | None = None,
@@ -112,6 +120,7 @@ def bench_cluster(
         settings=settings,
         expected_plan=expected,
         tiny_jobs=tiny_jobs,
+        burst=burst,
         probe_iterations=probe_iterations,
         log_dir=log_dir,
         audit=audit,
@@ -241,6 +250,7 @@ def _bench_one_cluster(
     *,
     expected_plan: str,
     tiny_jobs: int,
+    burst: int,
     probe_iterations: int,
     log_dir: Path | None,
     audit: bool = False,
@@ -284,7 +294,14 @@ def _bench_one_cluster(
             "tiny_jobs": tiny_throughput(client, log, camera, tiny_jobs, segmenters)
             if tiny_jobs
             else None,
+            "burst": burst_latency(client, log, camera, burst, segmenters) if burst else None,
         }
+        fov = measured["stages"].get("fov", {})
+        measured["durability"] = commit_cost(
+            data_dir,
+            busy_s_per_shard=fov.get("busy_s", 0.0) / max(fov.get("tasks", 1), 1),
+            heartbeat_s=spec.heartbeat_s,
+        )
         restarts = {n: c.restarts for n, c in cluster.children.items() if c.restarts}
     return {
         "segmenters": segmenters,

@@ -221,3 +221,49 @@ def tiny_throughput(
         "median_latency_s": round(statistics.median(t - start for t in ended.values()), 4),
         "tasks_by_worker": dict(sorted(workers.items())),
     }
+
+
+#: Jobs a burst submits after its large ones: small jobs whose latency fair leasing protects.
+BURST_SMALL_JOBS = 4
+
+
+def burst_latency(
+    client: Any, log: EventLog, camera: CameraModel, large: int, segmenters: int
+) -> dict[str, Any]:
+    """Submit ``large`` jobs at once, then `BURST_SMALL_JOBS` small ones; job latency (submit
+    to end) by class, p50/p95, and when the first job ended: whether a small job waits for
+    the large ones that came before it."""
+    from core.parts import part_source
+
+    source = part_source(_WARM_UP_PART, None)
+    kinds = [("large", PlanSettings(points_per_fov=200, seed=i)) for i in range(large)]
+    kinds += [
+        ("small", PlanSettings(points_per_fov=20, verify_points_per_mm2=2, seed=i))
+        for i in range(BURST_SMALL_JOBS)
+    ]
+    start = time.perf_counter()
+    submitted = {}
+    for i, (kind, settings) in enumerate(kinds):
+        key = f"bench-burst-{segmenters}-{kind}-{i}"
+        submitted[client.submit(source, camera, settings, idempotency_key=key).job_id] = (
+            kind,
+            time.perf_counter(),
+        )
+    ended = log.wait_ended(list(submitted), client, timeout_s=1800.0)
+
+    def latencies(kind: str) -> dict[str, float]:
+        values = [ended[j] - at for j, (k, at) in submitted.items() if k == kind]
+        return {
+            "p50_s": round(float(np.percentile(values, 50)), 3),
+            "p95_s": round(float(np.percentile(values, 95)), 3),
+        }
+
+    return {
+        "large_jobs": large,
+        "small_jobs": BURST_SMALL_JOBS,
+        "large": latencies("large"),
+        "small": latencies("small"),
+        "first_job_ended_s": round(min(ended.values()) - start, 3),
+        "makespan_s": round(max(ended.values()) - start, 3),
+        "done": sum(client.status(j).state == "done" for j in submitted),
+    }

@@ -244,6 +244,27 @@ def print_cluster(result: dict[str, Any]) -> None:
     )
     if "secure" in result:
         _print_secure(result)
+    for r in result["runs"]:
+        if r.get("burst"):
+            _print_burst(r["segmenters"], r["burst"])
+    d = result["runs"][0].get("durability") if result["runs"] else None
+    if d:
+        print(
+            f"durability: an fsync'd commit {d['commit_ms_full_median']} ms against "
+            f"{d['commit_ms_normal_median']} ms unsynced; {d['fsync_ms_per_shard']} ms per fov "
+            f"shard ({d['commits_per_shard']} commits)"
+        )
+
+
+def _print_burst(segmenters: int, burst: dict[str, Any]) -> None:
+    """``--burst N``: job latency by class under a burst of large jobs then small ones."""
+    print(
+        f"burst, {segmenters} segmenter(s): {burst['large_jobs']} large then "
+        f"{burst['small_jobs']} small jobs at once; latency p50/p95 large "
+        f"{burst['large']['p50_s']}/{burst['large']['p95_s']} s, small "
+        f"{burst['small']['p50_s']}/{burst['small']['p95_s']} s; first job ended after "
+        f"{burst['first_job_ended_s']} s, all after {burst['makespan_s']} s"
+    )
 
 
 def _print_secure(result: dict[str, Any]) -> None:

@@ -78,6 +78,7 @@ def _run_cluster(
             part=args.part,
             settings=settings,
             tiny_jobs=args.tiny_jobs,
+            burst=args.burst,
             camera=camera,
             log_dir=args.log_dir,
             audit=args.audit,
