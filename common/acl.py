@@ -30,11 +30,15 @@ _SERVED = (
     *("heartbeat", "complete", "fail", "blob-put", "lease", "blob/*"),
 )
 
+#: The robot channels a bridge publishes.
+_TELEMETRY = ("command", "ack", "capture", "image", "tf")
+
 #: Keys each role may publish on (their last chunk is the publisher's name).
 _PUTS: dict[Role, tuple[str, ...]] = {
     "client": (),
     "worker": (),
-    "bridge": ("events/*", "robot/*/*"),
+    # a bridge's telemetry only: stop and resume are the operators' and the dispatcher's
+    "bridge": ("events/*", *(f"robot/*/{channel}" for channel in _TELEMETRY)),
     "operator": ("robot/*/stop", "robot/*/resume"),
     "dispatcher": ("events/*", "robot/*/stop"),
 }

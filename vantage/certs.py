@@ -114,10 +114,15 @@ def issue(directory: Path, identity: Identity, days: int = DEFAULT_DAYS) -> Path
     ca, ca_key = _load_ca(directory)
     entries = _read_registry(directory) if (directory / REGISTRY).exists() else []
     cn = identity.cn
-    if any(e["cn"] == cn and e["revoked_at"] is None for e in entries):
+    # a name is used once: the router's access control knows names, not serials, so a name
+    # issued again would give its revoked certificate back every right
+    if any(e["cn"] == cn for e in entries):
+        revoked = any(e["cn"] == cn and e["revoked_at"] is not None for e in entries)
         raise CertsError(
-            f"{cn} is already issued in {directory}: revoke it first with "
-            f"`vantage certs revoke {directory} {cn}`, or choose another name"
+            f"{cn} was already issued in {directory}"
+            + (" and revoked" if revoked else "")
+            + ": names are used once (a revoked certificate would get the new one's rights); "
+            "choose another name, e.g. with a -2 suffix"
         )
     key = _new_key()
     cert = _leaf_certificate(cn, key, ca, ca_key, days, None)

@@ -74,7 +74,8 @@ class Client:
                         return  # the router lets no one else publish here; check anyway
                     with contextlib.suppress(WireError):  # not an event: nothing to show
                         event = decode(Event, payload)
-                        events[event.job_id].put(event)
+                        if key.split("/")[-2] == event.job_id:  # not another job's, nor "*"
+                            events[event.job_id].put(event)
 
                 self.bus.subscribe(self.keys.events_of(), receive)
                 self._events = events

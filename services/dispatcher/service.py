@@ -130,8 +130,9 @@ class Dispatcher:
         self._ttl_ns = int(config.lease_ttl_s * 1e9)
         self._waiters: deque[_Waiter] = deque()
         self._lock = threading.RLock()
-        #: lease id -> (reply, monotonic time) of accepted completes and fails, newest last
-        self._answered: OrderedDict[str, tuple[Message, float]] = OrderedDict()
+        #: (sender, lease id) -> (reply, monotonic time) of accepted completes and fails,
+        #: newest last: a retry gets its first reply, and no one else's
+        self._answered: OrderedDict[tuple[str, str], tuple[Message, float]] = OrderedDict()
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="dispatcher-tick", daemon=True)
         self._storage = StorageHealth()
@@ -394,23 +395,23 @@ class Dispatcher:
         except Exception:  # keep serving; the lease TTL still takes the tasks back
             log.exception("releasing departed worker %s failed", worker)
 
-    def _once(self, lease_id: str, answer: Callable[[], Message]) -> Message:
+    def _once(self, who: str, lease_id: str, answer: Callable[[], Message]) -> Message:
         """Accept a complete or fail once per lease: a retry whose first reply was lost gets
         that reply again (with the same next lease, while it can still hold) not lease_lost."""
         with self._lock:
-            if lease_id in self._answered:
-                kept, at = self._answered[lease_id]
+            if (who, lease_id) in self._answered:
+                kept, at = self._answered[who, lease_id]
                 stale = time.monotonic() - at > self.config.lease_ttl_s / 2
                 return LeaseReply() if stale and isinstance(kept, LeaseReply) else kept
             answered = answer()
             if not isinstance(answered, ErrorReply):
-                self._answered[lease_id] = (answered, time.monotonic())
+                self._answered[who, lease_id] = (answered, time.monotonic())
                 while len(self._answered) > ANSWERS_KEPT:
                     self._answered.popitem(last=False)
             return answered
 
     def _complete(self, request: CompleteRequest, who: str) -> Message:
-        return self._once(request.lease_id, lambda: self._record_complete(request, who))
+        return self._once(who, request.lease_id, lambda: self._record_complete(request, who))
 
     def _record_complete(self, request: CompleteRequest, who: str) -> Message:
         outputs = dict(request.outputs)
@@ -434,7 +435,7 @@ class Dispatcher:
         return Ack()
 
     def _fail(self, request: FailRequest, who: str) -> Message:
-        return self._once(request.lease_id, lambda: self._record_fail(request, who))
+        return self._once(who, request.lease_id, lambda: self._record_fail(request, who))
 
     def _record_fail(self, request: FailRequest, who: str) -> Message:
         error = f"{request.error_type}: {request.message}"

@@ -25,6 +25,7 @@ from common.wire import (
     CompleteRequest,
     ErrorReply,
     Heartbeat,
+    HeartbeatReply,
     JobStatus,
     StatusRequest,
     SubmitReply,
@@ -166,6 +167,8 @@ def test_a_client_certificate_cannot_act_as_a_worker_or_operator(
         client.put(f"vantage/{NS}/events/j1/{me}", b'{"v":1,"kind":"job_cancelled"}')
         client.put(f"vantage/{NS}/events/j1/{NS}.dispatcher.local", b"{}")
         client.put(f"vantage/{NS}/robot/cell-0/stop/{me}", b"")
+        with _as(secure, f"{NS}.bridge.local") as other_bridge:  # a bridge sends telemetry only
+            other_bridge.put(f"vantage/{NS}/robot/cell-0/stop/{NS}.bridge.local", b"")
         operator.put(f"vantage/{NS}/robot/cell-0/stop/{NS}.operator.local", b"")
         time.sleep(1.0)
         assert events.got == []  # no forged event reached anyone
@@ -207,13 +210,21 @@ def test_a_stolen_lease_id_cannot_complete_the_task(secure: Harness) -> None:
         assert refused.value.reply.error == "lease_lost"
         assert f"not held by {NS}.worker.thief" in refused.value.reply.message
         beat = Heartbeat(worker_id="x", lease_ids=(lease_id,))
-        thief.request(thief.keys.heartbeat, beat, Ack, timeout_s=10)  # renews nothing of theirs
+        beaten = thief.request(thief.keys.heartbeat, beat, HeartbeatReply, timeout_s=10)
+        assert beaten.lost == (lease_id,)  # renews nothing of theirs: not the thief's lease
     finally:
         thief.close()
     secure.client.wait(job, timeout_s=120)
     assert secure.client.result(job) == in_process_plan(
         "cylinder", FAST.model_copy(update={"seed": 3})
     )
+    thief = _as(secure, f"{NS}.worker.thief")
+    try:  # answered for its holder now: the holder's remembered reply is not the thief's
+        with pytest.raises(WireError) as replayed:
+            thief.request(thief.keys.complete, forged, Ack, timeout_s=10)
+        assert replayed.value.reply.error == "lease_lost"
+    finally:
+        thief.close()
 
 
 def _a_lease_of(db: Path, job: str) -> tuple[str, str]:

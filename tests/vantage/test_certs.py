@@ -143,15 +143,22 @@ def test_init_refuses_a_host_that_is_no_name_before_writing(tmp_path: Path) -> N
     assert not (tmp_path / "c").exists()
 
 
-def test_issue_refuses_an_identity_issued_and_not_revoked(ca_dir: Path) -> None:
+def test_a_name_is_issued_once_even_after_it_is_revoked(ca_dir: Path) -> None:
     identity = Identity("default", "worker", "local")
-    with pytest.raises(certs.CertsError, match=r"already issued.*vantage certs revoke"):
+    with pytest.raises(certs.CertsError, match=r"already issued.*names are used once"):
         certs.issue(ca_dir, identity)
     certs.revoke(ca_dir, identity.cn)
-    certs.issue(ca_dir, identity)  # a revoked name can be issued anew
-    entries = [i for i in certs.registry(ca_dir) if i.identity == identity]
-    assert [i.revoked_at is None for i in entries] == [False, True]
-    assert entries[0].serial != entries[1].serial
+    # the router's ACL knows names only: issued again, the revoked key would be let back in
+    with pytest.raises(certs.CertsError, match=r"already issued in .* and revoked"):
+        certs.issue(ca_dir, identity)
+    certs.issue(ca_dir, Identity("default", "worker", "local-2"))
+    entries = [i for i in certs.registry(ca_dir) if i.identity.name.startswith("local")]
+    assert [
+        (i.identity.name, i.revoked_at is None) for i in entries if i.identity.role == "worker"
+    ] == [
+        ("local", False),
+        ("local-2", True),
+    ]
 
 
 def test_issue_needs_the_ca_key(tmp_path: Path, ca_dir: Path) -> None:
