@@ -314,8 +314,12 @@ class Bus:
             self.recorder.record(key, payload, "sent")
         self._session.put(key, payload)
 
-    def serve(self, key: str, handler: Callable[[Any], None]) -> None:
-        """Declare a queryable; ``handler`` gets each query and may keep it to reply later."""
+    def serve(self, key: str, handler: Callable[[Any], None], *, complete: bool = True) -> None:
+        """Declare a queryable; ``handler`` gets each query and may keep it to reply later.
+
+        ``complete``: it answers every query on ``key`` by itself, so a query (zenoh's default
+        target, BEST_MATCHING) goes to one such queryable, not to each of several dispatchers.
+        """
         recorder = self.recorder
         if recorder is not None:
             inner = handler
@@ -323,7 +327,7 @@ class Bus:
             def handler(query: Any) -> None:
                 inner(_RecordedQuery(query, recorder))
 
-        self._declared.append(self._session.declare_queryable(key, handler))
+        self._declared.append(self._session.declare_queryable(key, handler, complete=complete))
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Callable[[], None]:
         """Call ``callback(key, payload)`` for every sample published on ``key``.

@@ -66,6 +66,27 @@ class GroupSpec:
     #: Mutual TLS and access control with the certificates in this directory (`vantage
     #: certs`); None is plain TCP on loopback, with no authentication.
     secure: Path | None = None
+    #: The dispatchers' queue in PostgreSQL (a ``postgresql://`` URL) instead of SQLite in
+    #: ``data_dir``; needed for more than one dispatcher.
+    store: str | None = None
+    #: Dispatchers to start on the one queue: ``dispatcher`` when one, else ``dispatcher-<i>``.
+    dispatchers: int = 1
+
+    def __post_init__(self) -> None:
+        if self.dispatchers < 1:
+            raise ValueError(f"dispatchers must be at least 1, got {self.dispatchers}")
+        if self.dispatchers > 1 and not (self.store or "").startswith("postgres"):
+            raise ValueError(
+                f"{self.dispatchers} dispatchers need a shared PostgreSQL store "
+                "(store='postgresql://…'): a SQLite queue takes one dispatcher"
+            )
+
+    @property
+    def dispatcher_names(self) -> list[str]:
+        """The children that run the dispatchers."""
+        if self.dispatchers == 1:
+            return ["dispatcher"]
+        return [f"dispatcher-{i}" for i in range(self.dispatchers)]
 
     @property
     def endpoint(self) -> str:
@@ -144,20 +165,23 @@ class LocalCluster:
         beat = ["--heartbeat-s", str(s.heartbeat_s)]
         audit = ["--audit-dir", str(s.audit_dir)] if s.audit_dir else []
         self._add("router", ["router", "--listen", s.endpoint, *secure])
-        self._add(
-            "dispatcher",
-            [
-                "dispatcher",
-                *connect,
-                "--data-dir",
-                str(s.data_dir),
-                "--lease-ttl-s",
-                str(s.lease_ttl_s),
-                "--max-attempts",
-                str(s.max_attempts),
-                *audit,
-            ],
-        )
+        store = ["--store", s.store] if s.store else []
+        for name in s.dispatcher_names:
+            self._add(
+                name,
+                [
+                    "dispatcher",
+                    *connect,
+                    "--data-dir",
+                    str(s.data_dir),
+                    *store,
+                    "--lease-ttl-s",
+                    str(s.lease_ttl_s),
+                    "--max-attempts",
+                    str(s.max_attempts),
+                    *audit,
+                ],
+            )
         for i in range(s.segmenters):
             self._add(
                 f"segmenter-{i}",
@@ -268,7 +292,7 @@ class LocalCluster:
         if self._supervisor.is_alive():
             self._supervisor.join()
         order = [n for n in self.children if n.startswith(("segmenter", "viewpoint", "robot"))]
-        for group in (order, ["dispatcher"], ["router"]):
+        for group in (order, self.spec.dispatcher_names, ["router"]):
             procs = [self.children[n].process for n in group if self.children[n].process]
             for p in procs:
                 if p.poll() is None:

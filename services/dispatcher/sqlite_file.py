@@ -22,9 +22,9 @@ _OTHER = "or give the dispatcher another data directory"
 
 class StoreError(VantageError):
     """Raised when the queue's database cannot be created, opened, trusted or owned in its data
-    directory."""
+    directory (or, for PostgreSQL, reached or set up at its URL, given without the password)."""
 
-    def __init__(self, data_dir: Path, detail: str, fix: str) -> None:
+    def __init__(self, data_dir: Path | str, detail: str, fix: str) -> None:
         self.data_dir = data_dir
         self.detail = detail
         self.fix = fix

@@ -1,12 +1,18 @@
-"""Durable state of the job queue in SQLite (WAL): jobs, tasks, leases and blobs.
+"""Durable state of the job queue: jobs, tasks, leases and blobs, in SQLite (WAL) in a data
+directory or in PostgreSQL at a URL (`services.dispatcher.engines`), with one job logic for both.
 
 Every method is one transaction, so a dispatcher killed at any point restarts into a state
 where each task is pending, leased (until its lease expires), done, failed or dead — never half
 of two. Durability contract: a method that changes state returns only after its commit is on
-stable storage (``synchronous=FULL``: the WAL is fsync'd at every commit), so whatever the
-dispatcher acknowledges after it (submit, complete, cancel, …) survives an OS crash or power
-loss. One store owns its data directory (`sqlite_file.lock_directory`) and refuses a damaged
-database at start. Time comes in as ``now_ns`` so that tests can drive it. The job DAG (which
+stable storage — SQLite with ``synchronous=FULL`` (the WAL is fsync'd at every commit),
+PostgreSQL with ``synchronous_commit=on`` (its default: the commit's WAL is flushed before it
+returns) — so whatever the dispatcher acknowledges after it (submit, complete, cancel, …)
+survives an OS crash or power loss. A SQLite store owns its data directory
+(`sqlite_file.lock_directory`) and refuses a damaged database at start; a PostgreSQL database is
+shared by several dispatchers on purpose. Between them, a transaction locks the job it changes
+before that job's tasks (``FOR UPDATE``, always in that order, so none deadlock), and a lease
+takes the oldest ready task no other transaction holds (``FOR UPDATE SKIP LOCKED``): no task is
+handed out twice. Time comes in as ``now_ns`` so that tests can drive it. The job DAG (which
 task follows which) lives in `services.dispatcher.dag`; this module only stores and fences.
 """
 
@@ -14,9 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import random
-import sqlite3
 import threading
 import uuid
 from dataclasses import dataclass
@@ -24,45 +28,11 @@ from pathlib import Path
 from typing import Any
 
 from services.dispatcher import dag
+from services.dispatcher.engines import Cursor, Db, SqliteEngine, open_engine
 from services.dispatcher.retry import RetryPolicy
-from services.dispatcher.sqlite_file import StoreError, lock_directory, open_database
+from services.dispatcher.sqlite_file import StoreError
 
-__all__ = ["Outcome", "Store", "StoreError", "TaskRow"]
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY,
-    idem_key TEXT UNIQUE,
-    part_name TEXT NOT NULL,
-    state TEXT NOT NULL,
-    error TEXT,
-    base_blobs TEXT NOT NULL,
-    result_sha TEXT,
-    created_ns INTEGER NOT NULL,
-    updated_ns INTEGER NOT NULL
-);
-CREATE TABLE IF NOT EXISTS tasks (
-    id TEXT PRIMARY KEY,
-    seq INTEGER NOT NULL,
-    job_id TEXT NOT NULL REFERENCES jobs(id),
-    stage TEXT NOT NULL,
-    shard INTEGER NOT NULL,
-    state TEXT NOT NULL,
-    attempts INTEGER NOT NULL DEFAULT 0,
-    not_before_ns INTEGER NOT NULL DEFAULT 0,
-    lease_id TEXT,
-    lease_expires_ns INTEGER,
-    worker TEXT,
-    inputs TEXT NOT NULL,
-    outputs TEXT,
-    facts TEXT,
-    error TEXT,
-    UNIQUE (job_id, stage, shard)
-);
-CREATE INDEX IF NOT EXISTS tasks_ready ON tasks (state, stage, not_before_ns, seq);
-CREATE INDEX IF NOT EXISTS tasks_job ON tasks (job_id);
-CREATE TABLE IF NOT EXISTS blobs (sha TEXT PRIMARY KEY, data BLOB NOT NULL);
-"""
+__all__ = ["Outcome", "Store", "StoreError", "TaskRow", "open_store"]
 
 
 @dataclass(frozen=True)
@@ -92,30 +62,38 @@ class Outcome:
     new_tasks: int = 0
 
 
+def open_store(
+    location: str | Path, *, policy: RetryPolicy | None = None, seed: int | None = None
+) -> Store:
+    """The queue at ``location``: a data directory (SQLite, one dispatcher on one host) or a
+    ``postgresql://USER@HOST:PORT/DB`` URL (PostgreSQL, shared by several dispatchers)."""
+    return Store(location, policy=policy, seed=seed)
+
+
 class Store:
-    """The queue's tables in one SQLite file under ``data_dir``; thread-safe."""
+    """The queue's tables: in one SQLite file under ``data_dir``, or in the PostgreSQL
+    database a ``postgresql://`` URL names (`open_store`); thread-safe."""
 
     def __init__(
         self, data_dir: str | Path, *, policy: RetryPolicy | None = None, seed: int | None = None
     ) -> None:
-        self.path = Path(data_dir) / "queue.sqlite3"
+        self._engine = open_engine(data_dir)
+        #: The SQLite file (None on PostgreSQL); `location` names either, password left out.
+        self.path = self._engine.path if isinstance(self._engine, SqliteEngine) else None
+        self.location = self._engine.location
         self.policy = policy or RetryPolicy()
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
-        self._owner = lock_directory(Path(data_dir), self.path.name)
-        try:
-            self._db = open_database(Path(data_dir), self.path, _SCHEMA)
-        except BaseException:
-            os.close(self._owner)
-            raise
+        self._for_update = self._engine.for_update
+
+    def _read(self, sql: str, params: tuple[Any, ...] = ()) -> Cursor:
+        """One statement on its own (a read, or a single idempotent write)."""
+        return self._engine.db().execute(sql, params)
 
     def close(self) -> None:
-        """Close the database, then give up the data directory to the next dispatcher."""
+        """Close the database (SQLite: then give up the data directory to the next dispatcher)."""
         with self._lock:
-            self._db.close()
-            if self._owner >= 0:  # a second close must not close someone else's descriptor
-                os.close(self._owner)
-                self._owner = -1
+            self._engine.close()
 
     # -- blobs -------------------------------------------------------------------------------
 
@@ -123,12 +101,14 @@ class Store:
         """Store bytes under their SHA-256; storing the same bytes twice is a no-op."""
         sha = hashlib.sha256(data).hexdigest()
         with self._lock:
-            self._db.execute("INSERT OR IGNORE INTO blobs (sha, data) VALUES (?, ?)", (sha, data))
+            self._read(
+                "INSERT INTO blobs (sha, data) VALUES (?, ?) ON CONFLICT DO NOTHING", (sha, data)
+            )
         return sha
 
     def get_blob(self, sha: str) -> bytes | None:
         with self._lock:
-            row = self._db.execute("SELECT data FROM blobs WHERE sha = ?", (sha,)).fetchone()
+            row = self._read("SELECT data FROM blobs WHERE sha = ?", (sha,)).fetchone()
         return bytes(row["data"]) if row else None
 
     # -- jobs --------------------------------------------------------------------------------
@@ -137,17 +117,20 @@ class Store:
         self, idem_key: str | None, part_name: str, base_blobs: dict[str, str], now_ns: int
     ) -> tuple[str, bool, Outcome]:
         """Create a job and its first task; the same idempotency key returns the same job."""
-        with self._lock, self._tx() as db:
+        with self._lock, self._engine.transaction() as db:
             if idem_key is not None:
                 row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
                 if row:
                     return row["id"], True, Outcome(True)
             job_id = uuid.uuid4().hex[:16]
-            db.execute(
+            added = db.execute(
                 "INSERT INTO jobs (id, idem_key, part_name, state, base_blobs, created_ns,"
-                " updated_ns) VALUES (?, ?, ?, 'running', ?, ?, ?)",
+                " updated_ns) VALUES (?, ?, ?, 'running', ?, ?, ?) ON CONFLICT DO NOTHING",
                 (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns),
             )
+            if added.rowcount == 0:  # another dispatcher's submit with this key came first
+                row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
+                return row["id"], True, Outcome(True)
             for stage, shard, inputs in dag.first_tasks(base_blobs):
                 self._insert_task(db, job_id, stage, shard, inputs)
             event = {"job_id": job_id, "kind": "submitted", "detail": part_name}
@@ -156,18 +139,18 @@ class Store:
     def job_with_key(self, idem_key: str) -> str | None:
         """The job an idempotency key already names, if any."""
         with self._lock:
-            row = self._db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
+            row = self._read("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
         return None if row is None else str(row["id"])
 
     def job(self, job_id: str) -> dict[str, Any] | None:
         with self._lock:
-            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            row = self._read("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return dict(row) if row else None
 
     def task_counts(self, job_id: str) -> dict[str, dict[str, int]]:
         """Tasks of a job by stage and state."""
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(
                 "SELECT stage, state, COUNT(*) AS n FROM tasks WHERE job_id = ?"
                 " GROUP BY stage, state",
                 (job_id,),
@@ -179,7 +162,7 @@ class Store:
 
     def tasks(self, job_id: str) -> list[TaskRow]:
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(
                 "SELECT * FROM tasks WHERE job_id = ? ORDER BY seq", (job_id,)
             ).fetchall()
         return [_row(r) for r in rows]
@@ -187,7 +170,7 @@ class Store:
     def outputs(self, job_id: str, stage: str, shard: int = 0) -> dict[str, str] | None:
         """The output blobs of a done task, or None if it is not done (or does not exist)."""
         with self._lock:
-            row = self._db.execute(
+            row = self._read(
                 "SELECT outputs FROM tasks WHERE job_id = ? AND stage = ? AND shard = ?"
                 " AND state = 'done'",
                 (job_id, stage, shard),
@@ -196,8 +179,8 @@ class Store:
 
     def cancel(self, job_id: str, now_ns: int) -> Outcome:
         """Cancel a running job: its pending tasks never run, its leased ones are refused."""
-        with self._lock, self._tx() as db:
-            job = db.execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        with self._lock, self._engine.transaction() as db:
+            job = self._lock_job(db, job_id)
             if job is None:
                 return Outcome(False, f"no job {job_id!r}")
             if job["state"] != "running":
@@ -221,10 +204,10 @@ class Store:
         if not stages:
             return None
         marks = ",".join("?" * len(stages))
-        with self._lock, self._tx() as db:
+        with self._lock, self._engine.transaction() as db:
             row = db.execute(
                 f"SELECT * FROM tasks WHERE state = 'pending' AND stage IN ({marks})"
-                " AND not_before_ns <= ? ORDER BY seq LIMIT 1",
+                f" AND not_before_ns <= ? ORDER BY seq LIMIT 1{self._engine.skip_locked}",
                 (*stages, now_ns),
             ).fetchone()
             if row is None:
@@ -242,7 +225,7 @@ class Store:
         if not lease_ids:
             return 0
         marks = ",".join("?" * len(lease_ids))
-        with self._lock, self._tx() as db:
+        with self._lock, self._engine.transaction() as db:
             cur = db.execute(
                 f"UPDATE tasks SET lease_expires_ns = ? WHERE state = 'leased'"
                 f" AND lease_expires_ns > ? AND worker = ? AND lease_id IN ({marks})",
@@ -251,16 +234,11 @@ class Store:
             return cur.rowcount
 
     def _held(
-        self,
-        db: sqlite3.Connection,
-        lease_id: str,
-        task_id: str,
-        now_ns: int,
-        holder: str | None,
-    ) -> tuple[sqlite3.Row | None, str]:
+        self, db: Db, lease_id: str, task_id: str, now_ns: int, holder: str | None
+    ) -> tuple[Any, str]:
         """The task if ``lease_id`` still holds it (for an identity's workers, when a
-        ``holder`` identity is given), else None and why not."""
-        row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
+        ``holder`` identity is given), else None and why not; its job and it locked."""
+        row = self._locked_task(db, task_id)
         if row is None:
             return None, f"no task {task_id!r}"
         if row["state"] == "cancelled":
@@ -288,7 +266,7 @@ class Store:
     ) -> Outcome:
         """Record a task's result if its lease still holds (by ``holder``'s workers, when
         given), and advance the job's DAG."""
-        with self._lock, self._tx() as db:
+        with self._lock, self._engine.transaction() as db:
             row, why = self._held(db, lease_id, task_id, now_ns, holder)
             if row is None:
                 return Outcome(False, why)
@@ -318,7 +296,7 @@ class Store:
         holder: str | None = None,
     ) -> Outcome:
         """Record a failed attempt: retry later, dead-letter, or fail the job (non-retryable)."""
-        with self._lock, self._tx() as db:
+        with self._lock, self._engine.transaction() as db:
             row, why = self._held(db, lease_id, task_id, now_ns, holder)
             if row is None:
                 return Outcome(False, why)
@@ -336,10 +314,9 @@ class Store:
 
     def expire(self, now_ns: int) -> Outcome:
         """Take back every lease past its expiry: requeue with backoff, or dead-letter."""
-        with self._lock, self._tx() as db:
-            rows = db.execute(
-                "SELECT * FROM tasks WHERE state = 'leased' AND lease_expires_ns <= ?", (now_ns,)
-            ).fetchall()
+        with self._lock, self._engine.transaction() as db:
+            expired = "state = 'leased' AND lease_expires_ns <= ?"
+            rows = self._lock_each(db, expired, (now_ns,))
             events: list[dict[str, Any]] = []
             for row in rows:
                 self._retry_or_bury(
@@ -349,10 +326,8 @@ class Store:
 
     def release_worker(self, worker: str, now_ns: int) -> Outcome:
         """Take back every lease of a worker known to be gone: requeue now, or dead-letter."""
-        with self._lock, self._tx() as db:
-            rows = db.execute(
-                "SELECT * FROM tasks WHERE state = 'leased' AND worker = ?", (worker,)
-            ).fetchall()
+        with self._lock, self._engine.transaction() as db:
+            rows = self._lock_each(db, "state = 'leased' AND worker = ?", (worker,))
             events: list[dict[str, Any]] = []
             for row in rows:
                 self._retry_or_bury(
@@ -368,7 +343,7 @@ class Store:
     def next_ready_ns(self) -> int | None:
         """When the next backed-off task becomes ready, if any is waiting."""
         with self._lock:
-            row = self._db.execute(
+            row = self._read(
                 "SELECT MIN(not_before_ns) AS t FROM tasks WHERE state = 'pending'"
             ).fetchone()
         return row["t"] if row and row["t"] is not None else None
@@ -377,13 +352,13 @@ class Store:
 
     def dead_letters(self) -> list[TaskRow]:
         with self._lock:
-            rows = self._db.execute("SELECT * FROM tasks WHERE state = 'dead' ORDER BY seq")
+            rows = self._read("SELECT * FROM tasks WHERE state = 'dead' ORDER BY seq")
             return [_row(r) for r in rows.fetchall()]
 
     def redrive(self, task_id: str, now_ns: int) -> Outcome:
         """Give a dead task a fresh set of attempts and put its job back to running."""
-        with self._lock, self._tx() as db:
-            row = db.execute("SELECT * FROM tasks WHERE id = ?", (task_id,)).fetchone()
+        with self._lock, self._engine.transaction() as db:
+            row = self._locked_task(db, task_id)
             if row is None or row["state"] != "dead":
                 return Outcome(False, f"task {task_id!r} is not in the dead letters")
             failed = db.execute(
@@ -414,23 +389,48 @@ class Store:
 
     # -- internals ---------------------------------------------------------------------------
 
-    def _tx(self) -> _Transaction:
-        return _Transaction(self._db)
+    def _lock_job(self, db: Db, job_id: str) -> Any:
+        """The job's state, its row locked for this transaction (None: no such job)."""
+        return db.execute(
+            f"SELECT state FROM jobs WHERE id = ?{self._for_update}", (job_id,)
+        ).fetchone()
+
+    def _locked_task(
+        self, db: Db, task_id: str, where: str = "", params: tuple[Any, ...] = ()
+    ) -> Any:
+        """The task (if it still matches ``where``): its job locked first, then it."""
+        found = db.execute("SELECT job_id FROM tasks WHERE id = ?", (task_id,)).fetchone()
+        if found is None:
+            return None
+        self._lock_job(db, found["job_id"])
+        return db.execute(
+            f"SELECT * FROM tasks WHERE id = ?{where}{self._for_update}", (task_id, *params)
+        ).fetchone()
+
+    def _lock_each(self, db: Db, where: str, params: tuple[Any, ...]) -> list[Any]:
+        """The tasks matching ``where``, each locked with its job (jobs in id order, so two
+        dispatchers never wait on each other in a circle); one that another transaction
+        changed meanwhile so that it no longer matches is left out."""
+        ids = db.execute(
+            f"SELECT id FROM tasks WHERE {where} ORDER BY job_id, seq", params
+        ).fetchall()
+        rows = [self._locked_task(db, r["id"], f" AND {where}", params) for r in ids]
+        return [row for row in rows if row is not None]
 
     def _insert_task(
-        self, db: sqlite3.Connection, job_id: str, stage: str, shard: int, inputs: dict[str, str]
+        self, db: Db, job_id: str, stage: str, shard: int, inputs: dict[str, str]
     ) -> None:
-        seq = db.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM tasks").fetchone()[0]
+        seq = db.execute(self._engine.next_seq).fetchone()["n"]
         db.execute(
-            "INSERT OR IGNORE INTO tasks (id, seq, job_id, stage, shard, state, inputs)"
-            " VALUES (?, ?, ?, ?, ?, 'pending', ?)",
+            "INSERT INTO tasks (id, seq, job_id, stage, shard, state, inputs)"
+            " VALUES (?, ?, ?, ?, ?, 'pending', ?) ON CONFLICT DO NOTHING",
             (f"{job_id}:{stage}:{shard}", seq, job_id, stage, shard, json.dumps(inputs)),
         )
 
     def _advance(
         self,
-        db: sqlite3.Connection,
-        row: sqlite3.Row,
+        db: Db,
+        row: Any,
         outputs: dict[str, str],
         facts: dict[str, Any],
         now_ns: int,
@@ -461,8 +461,8 @@ class Store:
 
     def _retry_or_bury(
         self,
-        db: sqlite3.Connection,
-        row: sqlite3.Row,
+        db: Db,
+        row: Any,
         error: str,
         now_ns: int,
         events: list[dict[str, Any]],
@@ -500,7 +500,7 @@ class Store:
 
     def _fail_job(
         self,
-        db: sqlite3.Connection,
+        db: Db,
         job_id: str,
         error: str,
         now_ns: int,
@@ -518,11 +518,10 @@ class Store:
             )
             events.append({"job_id": job_id, "kind": "job_failed", "detail": error})
 
-    def _task_event(
-        self, db: sqlite3.Connection, row: sqlite3.Row, kind: str, detail: str | None = None
-    ) -> dict[str, Any]:
+    def _task_event(self, db: Db, row: Any, kind: str, detail: str | None = None) -> dict[str, Any]:
         counts = db.execute(
-            "SELECT COUNT(*) AS total, SUM(state = 'done') AS done FROM tasks"
+            "SELECT COUNT(*) AS total, SUM(CASE WHEN state = 'done' THEN 1 ELSE 0 END) AS done"
+            " FROM tasks"
             " WHERE job_id = ? AND stage = ?",
             (row["job_id"], row["stage"]),
         ).fetchone()
@@ -538,29 +537,7 @@ class Store:
         }
 
 
-class _Transaction:
-    """``BEGIN IMMEDIATE`` … ``COMMIT`` (or ``ROLLBACK`` on error) on an autocommit connection."""
-
-    def __init__(self, db: sqlite3.Connection) -> None:
-        self._db = db
-
-    def __enter__(self) -> sqlite3.Connection:
-        self._db.execute("BEGIN IMMEDIATE")
-        return self._db
-
-    def __exit__(self, exc_type: object, *_: object) -> None:
-        if exc_type:
-            self._db.execute("ROLLBACK")
-            return
-        try:
-            self._db.execute("COMMIT")
-        except sqlite3.Error:  # e.g. the fsync failed: leave no transaction open behind it
-            if self._db.in_transaction:
-                self._db.execute("ROLLBACK")
-            raise
-
-
-def _row(r: sqlite3.Row) -> TaskRow:
+def _row(r: Any) -> TaskRow:
     return TaskRow(
         r["id"],
         r["job_id"],

@@ -66,7 +66,7 @@ def _segment(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
 def _read_only(store: Store, on: bool) -> None:
     """Make the dispatcher's database refuse writes at once, as a read-only disk does."""
     with store._lock:
-        store._db.execute(f"PRAGMA query_only = {'ON' if on else 'OFF'}")
+        store._engine.db().execute(f"PRAGMA query_only = {'ON' if on else 'OFF'}")
 
 
 def test_dispatcher_errors_are_retried_under_the_same_lease(start_cluster, tmp_path: Path) -> None:

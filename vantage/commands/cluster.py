@@ -42,6 +42,7 @@ def dispatcher(args: argparse.Namespace) -> int:
         DispatcherConfig(
             bus=bus_config(args, "dispatcher"),
             data_dir=args.data_dir,
+            store=args.store,
             lease_ttl_s=args.lease_ttl_s,
             policy=RetryPolicy(max_attempts=args.max_attempts),
             audit_dir=args.audit_dir,

@@ -91,7 +91,8 @@ def _vantage(exc: VantageError) -> Problem:
             1,
         )
     if isinstance(exc, StoreError):
-        return Problem(f"{exc} (--data-dir)", 1)
+        option = "--store" if "://" in str(getattr(exc, "data_dir", "")) else "--data-dir"
+        return Problem(f"{exc} ({option})", 1)
     if isinstance(exc, WireError):
         usage = exc.reply.error in _USAGE_REFUSALS
         return Problem(f"the cluster refused: {exc.reply.message}", USAGE if usage else 1)

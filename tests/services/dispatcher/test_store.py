@@ -1,4 +1,5 @@
-"""The queue's SQLite store: leases, fencing, dead letters and redrive, on a real database."""
+"""The queue's store: leases, fencing, dead letters and redrive on real databases (SQLite and
+PostgreSQL), then what only SQLite has: the integrity check and the data directory's lock."""
 
 from __future__ import annotations
 
@@ -31,8 +32,10 @@ def _to_fov(store: Store, patches: int) -> str:
     return job
 
 
-def test_redrive_of_a_dead_shard_revives_its_cancelled_siblings(tmp_path: Path) -> None:
-    store = Store(tmp_path, policy=RetryPolicy(max_attempts=1))
+def test_redrive_of_a_dead_shard_revives_its_cancelled_siblings(
+    store_location: str | Path,
+) -> None:
+    store = Store(store_location, policy=RetryPolicy(max_attempts=1))
     job = _to_fov(store, patches=3)
     task = store.lease(("fov",), "w", TTL, now_ns=3)
     assert task is not None
@@ -53,9 +56,9 @@ def test_redrive_of_a_dead_shard_revives_its_cancelled_siblings(tmp_path: Path) 
 
 
 def test_a_late_answer_is_refused_and_tasks_of_ended_jobs_never_run_again(
-    tmp_path: Path,
+    store_location: str | Path,
 ) -> None:
-    store = Store(tmp_path)
+    store = Store(store_location)
     job = _to_fov(store, patches=2)
     first = store.lease(("fov",), "slow", TTL, now_ns=10)
     assert first is not None
