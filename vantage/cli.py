@@ -130,8 +130,10 @@ def _add_cluster_commands(sub: _Subparsers, state: Path) -> None:
     add_bus_options(dead)
     dead.add_argument("--redrive", metavar="TASK_ID", help="give a dead task new attempts")
     from vantage.commands.certs import add_certs_parser
+    from vantage.commands.export import add_export_parser
 
     add_certs_parser(sub)
+    add_export_parser(sub)
     robot = sub.add_parser("robot", help="stop or resume a cell's arm (an operator's command)")
     robot.add_argument("action", choices=("stop", "resume"), help="pause the arm, or go on")
     robot.add_argument("cell", nargs="?", default="cell-0", help="the cell (default: cell-0)")
@@ -146,7 +148,15 @@ def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
         "--data-dir",
         type=Path,
         default=state / "queue",
-        help="the durable queue (default: %(default)s)",
+        help="the durable queue, in SQLite, when no --store is given (default: %(default)s)",
+    )
+    disp.add_argument(
+        "--store",
+        metavar="URL",
+        help="keep the queue in PostgreSQL at postgresql://USER[:PASSWORD]@HOST:PORT/DB "
+        "instead of SQLite in --data-dir: SQLite for one dispatcher on one host, PostgreSQL "
+        "for several dispatchers (on several hosts) sharing one queue; a password is better "
+        "kept in PGPASSWORD or ~/.pgpass than on the command line",
     )
     add_field_option(
         disp,

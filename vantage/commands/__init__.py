@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
     )
-    from vantage.commands import audit, certs, cluster, jobs, reach
+    from vantage.commands import audit, certs, cluster, export, jobs, reach
 
     handler = {
         "router": cluster.router,
@@ -38,5 +38,6 @@ def run(args: argparse.Namespace) -> int:
         "reach": reach.reach,
         "replay": audit.replay,
         "certs": certs.certs,
+        "export": export.export,
     }[args.command]
     return handler(args)
