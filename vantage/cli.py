@@ -462,6 +462,19 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         help="every process records its bus traffic to MCAP files here (default: none)",
     )
     parser.add_argument(
+        "--store",
+        metavar="URL",
+        default=None,
+        help="the dispatchers' queue in PostgreSQL, postgresql://USER@HOST:PORT/DB, instead of "
+        "SQLite in --data-dir (default: SQLite)",
+    )
+    parser.add_argument(
+        "--dispatchers",
+        type=int,
+        default=None,
+        help="dispatchers to start; more than one needs --store (default: 1)",
+    )
+    parser.add_argument(
         "--secure",
         type=Path,
         metavar="CERTS_DIR",

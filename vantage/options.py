@@ -276,7 +276,8 @@ def _add_bench_cluster_options(bench: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         metavar="N",
-        help="with --cluster: also submit N large jobs at once, then 4 small ones, and report "
+        help="with --cluster: also submit N large jobs at once, then 4 small ones 1 s later, "
+        "and report "
         "job latency p50/p95 by class (default: 0, no burst)",
     )
     bench.add_argument(

@@ -35,6 +35,9 @@ __all__ = [
     "redact",
 ]
 
+#: A job's estimated work (sample points), added to queues made before it existed.
+WORK_COLUMN = "work {int} NOT NULL DEFAULT 0"
+
 #: The queue's tables; ``{int}`` and ``{blob}`` are each engine's 64-bit integer and bytes types.
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -46,7 +49,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     base_blobs TEXT NOT NULL,
     result_sha TEXT,
     created_ns {int} NOT NULL,
-    updated_ns {int} NOT NULL
+    updated_ns {int} NOT NULL,
+    work {int} NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS tasks (
     id TEXT PRIMARY KEY,
@@ -159,6 +163,9 @@ class SqliteEngine:
         try:
             schema = SCHEMA.format(int="INTEGER", blob="BLOB")
             self._db = open_database(data_dir, self.path, schema)
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(jobs)")}
+            if "work" not in columns:  # a queue made before jobs had their estimated work
+                self._db.execute(f"ALTER TABLE jobs ADD COLUMN {WORK_COLUMN.format(int='INTEGER')}")
         except BaseException:
             os.close(self._owner)
             raise
@@ -211,7 +218,7 @@ class PostgresEngine:
     """
 
     for_update = " FOR UPDATE"
-    skip_locked = " FOR UPDATE SKIP LOCKED"
+    skip_locked = " FOR UPDATE OF t SKIP LOCKED"
     next_seq = "SELECT nextval('task_seq') AS n"
 
     def __init__(self, url: str) -> None:
@@ -240,6 +247,9 @@ class PostgresEngine:
         schema = SCHEMA.format(int="BIGINT", blob="BYTEA")
         statements = [s for s in schema.split(";") if s.strip()]
         statements.append("CREATE SEQUENCE IF NOT EXISTS task_seq")
+        statements.append(
+            f"ALTER TABLE jobs ADD COLUMN IF NOT EXISTS {WORK_COLUMN.format(int='BIGINT')}"
+        )
         try:
             with self.transaction() as db:
                 db.execute("SELECT pg_advisory_xact_lock(7447)")

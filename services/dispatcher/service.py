@@ -260,27 +260,30 @@ class Dispatcher:
             shas = {name: hashlib.sha256(data).hexdigest() for name, data in blobs.items()}
             self._same_request(request, known, shas)
             return SubmitReply(job_id=known, duplicate=True)
-        self._admit(request, blobs["mesh"])
+        work = self._admit(request, blobs["mesh"])
         base = {name: self.store.put_blob(data) for name, data in blobs.items()}
-        job_id, duplicate, outcome = self.store.submit(key, request.part_name, base, time.time_ns())
+        job_id, duplicate, outcome = self.store.submit(
+            key, request.part_name, base, time.time_ns(), work
+        )
         if duplicate:  # a submit with the same key came first, between the check and here
             self._same_request(request, job_id, base)
         self._publish(outcome)
         return SubmitReply(job_id=job_id, duplicate=duplicate)
 
-    def _admit(self, request: SubmitRequest, mesh: bytes) -> None:
-        """Refuse a job whose estimated work exceeds the limits (`over_limit`, the estimate and
-        the limit named). A mesh that cannot be read is admitted: its job fails naming it."""
+    def _admit(self, request: SubmitRequest, mesh: bytes) -> int:
+        """The job's estimated work (sample points), or `over_limit` when it exceeds the limits
+        (the estimate and the limit named). A mesh that cannot be read is admitted as no work:
+        its job fails at once, naming it."""
         try:
             area_mm2 = part_area_mm2(mesh, request.file_name, request.units)
         except (VantageError, OSError, ValueError) as exc:
             log.debug("no work estimate for %s: %s", request.file_name, exc)
-            return
-        why = over_limit(
-            estimate_work(area_mm2, request.camera, request.settings), self.config.limits
-        )
+            return 0
+        estimate = estimate_work(area_mm2, request.camera, request.settings)
+        why = over_limit(estimate, self.config.limits)
         if why is not None:
             raise WireError(ErrorReply(error="over_limit", message=f"{request.file_name}: {why}"))
+        return round(estimate.sample_points)
 
     def _same_request(self, request: SubmitRequest, job_id: str, base: dict[str, str]) -> None:
         """Refuse an idempotency key reused with another request (`conflict`, naming the job

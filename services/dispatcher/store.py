@@ -34,6 +34,10 @@ from services.dispatcher.sqlite_file import StoreError
 
 __all__ = ["Outcome", "Store", "StoreError", "TaskRow", "open_store"]
 
+#: A job waiting this long is leased before younger ones whatever its size (ns): the bound on
+#: how long a stream of small jobs can hold a large one back.
+AGED_NS = 300 * 10**9
+
 
 @dataclass(frozen=True)
 class TaskRow:
@@ -114,9 +118,15 @@ class Store:
     # -- jobs --------------------------------------------------------------------------------
 
     def submit(
-        self, idem_key: str | None, part_name: str, base_blobs: dict[str, str], now_ns: int
+        self,
+        idem_key: str | None,
+        part_name: str,
+        base_blobs: dict[str, str],
+        now_ns: int,
+        work: int = 0,
     ) -> tuple[str, bool, Outcome]:
-        """Create a job and its first task; the same idempotency key returns the same job."""
+        """Create a job of estimated ``work`` (sample points; it orders leasing) and its first
+        task; the same idempotency key returns the same job."""
         with self._lock, self._engine.transaction() as db:
             if idem_key is not None:
                 row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
@@ -125,8 +135,8 @@ class Store:
             job_id = uuid.uuid4().hex[:16]
             added = db.execute(
                 "INSERT INTO jobs (id, idem_key, part_name, state, base_blobs, created_ns,"
-                " updated_ns) VALUES (?, ?, ?, 'running', ?, ?, ?) ON CONFLICT DO NOTHING",
-                (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns),
+                " updated_ns, work) VALUES (?, ?, ?, 'running', ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns, work),
             )
             if added.rowcount == 0:  # another dispatcher's submit with this key came first
                 row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
@@ -200,15 +210,20 @@ class Store:
     def lease(
         self, stages: tuple[str, ...], worker: str, ttl_ns: int, now_ns: int
     ) -> TaskRow | None:
-        """Hand the oldest ready task of one of ``stages`` to ``worker``, or None."""
+        """Hand a ready task of one of ``stages`` to ``worker``, or None: of the job with the
+        least estimated work, its oldest task; but jobs waiting longer than `AGED_NS` first,
+        oldest first. So a small job is not queued behind large ones that came before it, and
+        a stream of small jobs delays a large one by `AGED_NS` at most."""
         if not stages:
             return None
         marks = ",".join("?" * len(stages))
         with self._lock, self._engine.transaction() as db:
             row = db.execute(
-                f"SELECT * FROM tasks WHERE state = 'pending' AND stage IN ({marks})"
-                f" AND not_before_ns <= ? ORDER BY seq LIMIT 1{self._engine.skip_locked}",
-                (*stages, now_ns),
+                "SELECT t.* FROM tasks t JOIN jobs j ON j.id = t.job_id"
+                f" WHERE t.state = 'pending' AND t.stage IN ({marks}) AND t.not_before_ns <= ?"
+                " ORDER BY CASE WHEN j.created_ns < ? THEN 0 ELSE 1 END, j.work, t.seq"
+                f" LIMIT 1{self._engine.skip_locked}",
+                (*stages, now_ns, now_ns - AGED_NS),
             ).fetchone()
             if row is None:
                 return None

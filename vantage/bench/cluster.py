@@ -80,8 +80,9 @@ _CLUSTER_NOTES = {
     "durability": "a commit fsync'd (synchronous=FULL, as the dispatcher commits) against one "
     "that is not (NORMAL), median of 200 in a scratch database beside the queue; per shard: "
     "fsync ms × (lease + complete + one heartbeat per second busy)",
-    "burst": "N large jobs submitted at once, then 4 small ones: latency (submit to job end) by "
-    "class, p50/p95; with fair leasing a small job does not wait for the large ones before it",
+    "burst": "N large jobs submitted at once, then 4 small ones 1 s later: latency (submit to "
+    "job end) by class, p50/p95; with fair leasing a small job does not wait for the large ones "
+    "before it",
     "same_plan_as_in_process": "every run's plan, plaintext and secure, byte for byte",
     "secure": "with --secure: per segmenter count, a cluster with mutual TLS and access control "
     "(certificates by vantage.certs.init in a temporary directory) run right after the plaintext "

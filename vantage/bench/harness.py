@@ -225,14 +225,16 @@ def tiny_throughput(
 
 #: Jobs a burst submits after its large ones: small jobs whose latency fair leasing protects.
 BURST_SMALL_JOBS = 4
+#: How long after the large jobs the small ones come (s): while the large ones run.
+BURST_SMALL_AFTER_S = 1.0
 
 
 def burst_latency(
     client: Any, log: EventLog, camera: CameraModel, large: int, segmenters: int
 ) -> dict[str, Any]:
-    """Submit ``large`` jobs at once, then `BURST_SMALL_JOBS` small ones; job latency (submit
-    to end) by class, p50/p95, and when the first job ended: whether a small job waits for
-    the large ones that came before it."""
+    """Submit ``large`` jobs at once, then `BURST_SMALL_JOBS` small ones while they run; job
+    latency (submit to end) by class, p50/p95, and when the first job ended: whether a small
+    job waits for the large ones that came before it."""
     from core.parts import part_source
 
     source = part_source(_WARM_UP_PART, None)
@@ -244,6 +246,8 @@ def burst_latency(
     start = time.perf_counter()
     submitted = {}
     for i, (kind, settings) in enumerate(kinds):
+        if kind == "small" and i == large:
+            time.sleep(BURST_SMALL_AFTER_S)  # the large jobs are under way
         key = f"bench-burst-{segmenters}-{kind}-{i}"
         submitted[client.submit(source, camera, settings, idempotency_key=key).job_id] = (
             kind,

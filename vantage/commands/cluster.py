@@ -110,12 +110,19 @@ def _group_spec(
         "robot_dir": robot_dir,
         "speedup": args.speedup,
         "secure": args.secure,
+        "store": args.store,
+        "dispatchers": args.dispatchers,
     }
+    from vantage.commands.errors import CommandError
+
     state: Path = args.state_home
-    if args.config is not None:
-        return GroupSpec.from_toml(args.config, state=state, **overrides)
     given = {k: v for k, v in overrides.items() if v is not None}
-    return GroupSpec(**{"data_dir": state / "queue", "robot_dir": state / "robot", **given})
+    try:
+        if args.config is not None:
+            return GroupSpec.from_toml(args.config, state=state, **overrides)
+        return GroupSpec(**{"data_dir": state / "queue", "robot_dir": state / "robot", **given})
+    except ValueError as exc:
+        raise CommandError(str(exc), usage=True) from None
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
@@ -149,7 +156,8 @@ def _check_group(spec: GroupSpec) -> None:
                 f"port {spec.port} on 127.0.0.1 is in use (is a `vantage up` running "
                 "already?): stop it, or pass --port"
             ) from None
-    Store(spec.data_dir).close()
+    if spec.store is None:  # a PostgreSQL store is checked by each dispatcher as it starts
+        Store(spec.data_dir).close()
 
 
 def up(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from services.dispatcher.retry import RetryPolicy
-from services.dispatcher.store import Store, StoreError
+from services.dispatcher.store import AGED_NS, Store, StoreError
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -53,6 +53,57 @@ def test_redrive_of_a_dead_shard_revives_its_cancelled_siblings(
         }
         assert store.complete(shard.lease_id, shard.id, outputs, {}, now_ns=7).ok
     assert store.task_counts(job)["finish"] == {"pending": 1}  # the join came
+
+
+def _job(store: Store, name: str, work: int, now_ns: int) -> str:
+    """A submitted job of estimated ``work``, its sample task pending."""
+    base = {
+        "request": store.put_blob(name.encode()),
+        "mesh": store.put_blob(b"mesh " + name.encode()),
+    }
+    return store.submit(None, name, base, now_ns=now_ns, work=work)[0]
+
+
+def test_the_smallest_job_is_leased_first_and_an_aged_one_before_all(
+    store_location: str | Path,
+) -> None:
+    """A small job is not queued behind large ones submitted before it; a job waiting longer
+    than AGED_NS goes first whatever its size, so small ones cannot hold it back for ever."""
+    store = Store(store_location)
+    large = [_job(store, f"large-{i}", 10**6, now_ns=i) for i in range(3)]
+    small = _job(store, "small", 10**3, now_ns=10)
+    served = [store.lease(("sample",), "w", TTL, now_ns=20) for _ in range(2)]
+    assert [t.job_id for t in served if t is not None] == [small, large[0]]
+    late = AGED_NS + 30
+    newer = _job(store, "newer-small", 10, now_ns=late - 1)
+    aged = store.lease(("sample",), "w", TTL, now_ns=late)  # large-1 has waited AGED_NS
+    assert aged is not None and aged.job_id == large[1]
+    assert store.lease(("sample",), "w", TTL, now_ns=late).job_id == large[2]  # type: ignore[union-attr]
+    assert store.lease(("sample",), "w", TTL, now_ns=late).job_id == newer  # type: ignore[union-attr]
+
+
+def test_a_queue_made_before_jobs_had_their_work_opens_and_gains_it(tmp_path: Path) -> None:
+    import sqlite3
+
+    from services.dispatcher.engines import SCHEMA
+
+    old = SCHEMA.format(int="INTEGER", blob="BLOB").replace(
+        ",\n    work INTEGER NOT NULL DEFAULT 0", ""
+    )
+    assert "work INTEGER" not in old
+    tmp_path.mkdir(exist_ok=True)
+    with sqlite3.connect(tmp_path / "queue.sqlite3") as db:
+        db.executescript(old)
+        db.execute(
+            "INSERT INTO jobs (id, part_name, state, base_blobs, created_ns, updated_ns)"
+            " VALUES ('j0', 'old', 'running', '{}', 0, 0)"
+        )
+    store = Store(tmp_path)
+    try:
+        assert store.job("j0")["work"] == 0
+        assert store.job(_job(store, "new", 42, now_ns=1))["work"] == 42
+    finally:
+        store.close()
 
 
 def test_a_late_answer_is_refused_and_tasks_of_ended_jobs_never_run_again(
