@@ -260,7 +260,7 @@ def _print_burst(segmenters: int, burst: dict[str, Any]) -> None:
     """``--burst N``: job latency by class under a burst of large jobs then small ones."""
     print(
         f"burst, {segmenters} segmenter(s): {burst['large_jobs']} large then "
-        f"{burst['small_jobs']} small jobs at once; latency p50/p95 large "
+        f"{burst['small_jobs']} small jobs 1 s later; latency p50/p95 large "
         f"{burst['large']['p50_s']}/{burst['large']['p95_s']} s, small "
         f"{burst['small']['p50_s']}/{burst['small']['p95_s']} s; first job ended after "
         f"{burst['first_job_ended_s']} s, all after {burst['makespan_s']} s"
