@@ -14,7 +14,14 @@ from dataclasses import dataclass
 from common.camera import CameraModel
 from common.models import PlanSettings
 
-__all__ = ["AdmissionLimits", "WorkEstimate", "estimate_work", "over_limit", "part_area_mm2"]
+__all__ = [
+    "AdmissionLimits",
+    "WorkEstimate",
+    "estimate_work",
+    "over_limit",
+    "over_namespace_limit",
+    "part_area_mm2",
+]
 
 
 @dataclass(frozen=True)
@@ -25,9 +32,12 @@ class AdmissionLimits:
     max_sample_points: float = 2e7
     #: Views the part needs at least (its area over one view's footprint).
     max_viewpoints: float = 2e4
+    #: Sample points of every running job of the namespace together, this one included: what
+    #: one tenant may keep the cluster busy with.
+    max_namespace_sample_points: float = 1e8
 
     def __post_init__(self) -> None:
-        for name in ("max_sample_points", "max_viewpoints"):
+        for name in ("max_sample_points", "max_viewpoints", "max_namespace_sample_points"):
             value = getattr(self, name)
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a positive number, got {value}")
@@ -99,6 +109,22 @@ def over_limit(estimate: WorkEstimate, limits: AdmissionLimits) -> str | None:
             "the units, use a camera with a larger field of view, or split the part"
         )
     return None
+
+
+def over_namespace_limit(
+    estimate: WorkEstimate, running_points: float, limits: AdmissionLimits
+) -> str | None:
+    """Why a job of ``estimate`` would take its namespace over its limit, given the sample
+    points of the namespace's running jobs; None when admitted."""
+    total = running_points + estimate.sample_points
+    if total <= limits.max_namespace_sample_points:
+        return None
+    return (
+        f"the namespace's running jobs already hold about {_sci(running_points)} sample points "
+        f"and this one needs {_sci(estimate.sample_points)}; together that exceeds the "
+        f"{_sci(limits.max_namespace_sample_points)} this dispatcher admits per namespace "
+        "(--max-namespace-sample-points): submit it again once some jobs end"
+    )
 
 
 def _sci(value: float) -> str:

@@ -188,6 +188,14 @@ def _add_dispatcher(sub: _Subparsers, state: Path) -> None:
         "refuse a job whose part needs at least this many views (area over one view's "
         "footprint) (default: {default})",
     )
+    add_field_option(
+        disp,
+        "--max-namespace-sample-points",
+        AdmissionLimits,
+        "max_namespace_sample_points",
+        "refuse a job that would take the sample points of the namespace's running jobs over "
+        "this many (default: {default})",
+    )
     disp.add_argument("--audit-dir", type=Path, help=_AUDIT_HELP)
 
 
@@ -474,6 +482,18 @@ def _add_group_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="dispatchers to start; more than one needs --store (default: 1)",
     )
+    for flag, name in (
+        ("--max-sample-points", "max_sample_points"),
+        ("--max-viewpoints", "max_viewpoints"),
+        ("--max-namespace-sample-points", "max_namespace_sample_points"),
+    ):
+        parser.add_argument(
+            flag,
+            type=float,
+            default=None,
+            help=f"the dispatchers' admission limit, as vantage dispatcher {flag} (default: "
+            f"{shown(default_of(AdmissionLimits, name))})",
+        )
     parser.add_argument(
         "--secure",
         type=Path,

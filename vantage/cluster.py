@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from common.bus import BusConfig
     from common.identity import Role
+    from core.admission import AdmissionLimits
 
 __all__ = ["GroupSpec", "LocalCluster", "free_port", "run_router", "secure_router"]
 
@@ -71,6 +72,8 @@ class GroupSpec:
     store: str | None = None
     #: Dispatchers to start on the one queue: ``dispatcher`` when one, else ``dispatcher-<i>``.
     dispatchers: int = 1
+    #: The dispatchers' admission limits (`core.admission.AdmissionLimits`); None: its defaults.
+    limits: AdmissionLimits | None = None
 
     def __post_init__(self) -> None:
         if self.dispatchers < 1:
@@ -179,6 +182,7 @@ class LocalCluster:
                     str(s.lease_ttl_s),
                     "--max-attempts",
                     str(s.max_attempts),
+                    *_limit_args(s.limits),
                     *audit,
                 ],
             )
@@ -331,6 +335,20 @@ class LocalCluster:
                     time.sleep(min(0.2 * child.restarts, 2.0))
                     if not self._stopping.is_set():
                         self._spawn(child)
+
+
+def _limit_args(limits: AdmissionLimits | None) -> list[str]:
+    """The dispatcher's command-line options for ``limits`` (none for the defaults)."""
+    if limits is None:
+        return []
+    return [
+        "--max-sample-points",
+        repr(limits.max_sample_points),
+        "--max-viewpoints",
+        repr(limits.max_viewpoints),
+        "--max-namespace-sample-points",
+        repr(limits.max_namespace_sample_points),
+    ]
 
 
 def _wait_for_port(port: int, timeout_s: float) -> None:

@@ -50,7 +50,13 @@ from common.wire import (
     WireError,
     decode,
 )
-from core.admission import AdmissionLimits, estimate_work, over_limit, part_area_mm2
+from core.admission import (
+    AdmissionLimits,
+    estimate_work,
+    over_limit,
+    over_namespace_limit,
+    part_area_mm2,
+)
 from services.dispatcher.retry import RetryPolicy
 from services.dispatcher.storage_health import StorageHealth, storage_fault
 from services.dispatcher.store import Outcome, Store, open_store
@@ -280,7 +286,9 @@ class Dispatcher:
             log.debug("no work estimate for %s: %s", request.file_name, exc)
             return 0
         estimate = estimate_work(area_mm2, request.camera, request.settings)
-        why = over_limit(estimate, self.config.limits)
+        why = over_limit(estimate, self.config.limits) or over_namespace_limit(
+            estimate, self.store.running_work(), self.config.limits
+        )
         if why is not None:
             raise WireError(ErrorReply(error="over_limit", message=f"{request.file_name}: {why}"))
         return round(estimate.sample_points)

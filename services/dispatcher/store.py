@@ -152,6 +152,14 @@ class Store:
             row = self._read("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
         return None if row is None else str(row["id"])
 
+    def running_work(self) -> int:
+        """The estimated work (sample points) of every running job together."""
+        with self._lock, self._engine.transaction() as db:
+            row = db.execute(
+                "SELECT COALESCE(SUM(work), 0) AS w FROM jobs WHERE state = 'running'"
+            ).fetchone()
+            return int(row["w"])
+
     def job(self, job_id: str) -> dict[str, Any] | None:
         with self._lock:
             row = self._read("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()

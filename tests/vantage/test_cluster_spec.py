@@ -43,3 +43,23 @@ def test_unknown_or_remote_keys_are_refused(tmp_path: Path) -> None:
     bad.write_text('router_endpoint = "tcp/router.invalid:7447"\n')
     with pytest.raises(ValueError, match=r"127\.0\.0\.1"):
         GroupSpec.from_toml(bad, state=tmp_path)
+
+
+def test_up_passes_its_admission_limits_to_the_dispatcher(tmp_path: Path) -> None:
+    from vantage.cli import _parser
+    from vantage.commands.cluster import _group_spec
+
+    args = _parser(tmp_path).parse_args(
+        ["up", "--max-sample-points", "1000", "--max-namespace-sample-points", "5e5"]
+    )
+    spec = _group_spec(args, port=None, data_dir=None, robot_dir=None)
+    argv = LocalCluster(spec).children["dispatcher"].argv
+    given = {flag: argv[argv.index(flag) + 1] for flag in argv if flag.startswith("--max-")}
+    assert {k: float(v) for k, v in given.items()} == {
+        "--max-sample-points": 1000.0,
+        "--max-viewpoints": 2e4,  # the default, as the dispatcher has it
+        "--max-namespace-sample-points": 5e5,
+        "--max-attempts": 3.0,
+    }
+    plain = _group_spec(_parser(tmp_path).parse_args(["up"]), port=None, data_dir=None)
+    assert "--max-sample-points" not in LocalCluster(plain).children["dispatcher"].argv

@@ -57,9 +57,12 @@ def _limits(args: argparse.Namespace) -> AdmissionLimits:
     from vantage.commands.errors import CommandError
 
     try:
-        return AdmissionLimits(args.max_sample_points, args.max_viewpoints)
+        return AdmissionLimits(
+            args.max_sample_points, args.max_viewpoints, args.max_namespace_sample_points
+        )
     except ValueError as exc:
-        raise CommandError(f"{exc} (--max-sample-points, --max-viewpoints)", usage=True) from None
+        flags = "--max-sample-points, --max-viewpoints, --max-namespace-sample-points"
+        raise CommandError(f"{exc} ({flags})", usage=True) from None
 
 
 def worker(args: argparse.Namespace) -> int:
@@ -112,6 +115,7 @@ def _group_spec(
         "secure": args.secure,
         "store": args.store,
         "dispatchers": args.dispatchers,
+        "limits": _group_limits(args),
     }
     from vantage.commands.errors import CommandError
 
@@ -122,6 +126,22 @@ def _group_spec(
             return GroupSpec.from_toml(args.config, state=state, **overrides)
         return GroupSpec(**{"data_dir": state / "queue", "robot_dir": state / "robot", **given})
     except ValueError as exc:
+        raise CommandError(str(exc), usage=True) from None
+
+
+def _group_limits(args: argparse.Namespace) -> AdmissionLimits | None:
+    """The admission limits ``up`` or ``run`` was given (the rest at their defaults), or None."""
+    from core.admission import AdmissionLimits
+
+    names = ("max_sample_points", "max_viewpoints", "max_namespace_sample_points")
+    given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    if not given:
+        return None
+    try:
+        return AdmissionLimits(**given)
+    except ValueError as exc:
+        from vantage.commands.errors import CommandError
+
         raise CommandError(str(exc), usage=True) from None
 
 

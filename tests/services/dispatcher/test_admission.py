@@ -175,3 +175,23 @@ def test_limits_come_from_the_dispatchers_config(loopback: Loopback) -> None:
     # an unreadable mesh has no estimate: admitted, so its job fails naming the file
     garbage = PartSource("broken", "broken.stl", b"solid x\nnot an stl at all\n", "mm")
     assert tight.submit(garbage, PAPER).job_id
+
+
+@pytest.mark.cluster
+@pytest.mark.slow
+def test_a_namespace_may_hold_only_so_much_running_work(loopback: Loopback) -> None:
+    """The namespace's running jobs are counted: a job that would take them over the limit is
+    refused with what they hold, and admitted again once one of them ends."""
+    wing = part_source("wing", None)
+    low = PlanSettings(verify_points_per_mm2=2, points_per_fov=20)
+    one = estimate_work(part_area_mm2(wing.data, wing.file_name, wing.units), PAPER, low)
+    tenant = loopback.dispatcher(
+        "tenant", AdmissionLimits(max_namespace_sample_points=1.5 * one.sample_points)
+    )
+    first = tenant.submit(wing, PAPER, low).job_id  # no workers here: it stays running
+    with pytest.raises(WireError) as refused:
+        tenant.submit(wing, PAPER, low.model_copy(update={"seed": 1}))
+    assert refused.value.reply.error == "over_limit"
+    assert "(--max-namespace-sample-points)" in refused.value.reply.message
+    tenant.cancel(first)
+    assert tenant.submit(wing, PAPER, low.model_copy(update={"seed": 2})).job_id
