@@ -35,8 +35,9 @@ __all__ = [
     "redact",
 ]
 
-#: A job's estimated work (sample points), added to queues made before it existed.
-WORK_COLUMN = "work {int} NOT NULL DEFAULT 0"
+#: Columns of ``jobs`` added since the first schema, by name, and their definition: a job's
+#: estimated work (sample points) and the identity that submitted it. Older queues gain them.
+ADDED_COLUMNS = {"work": "work {int} NOT NULL DEFAULT 0", "owner": "owner TEXT"}
 
 #: The queue's tables; ``{int}`` and ``{blob}`` are each engine's 64-bit integer and bytes types.
 SCHEMA = """
@@ -50,7 +51,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     result_sha TEXT,
     created_ns {int} NOT NULL,
     updated_ns {int} NOT NULL,
-    work {int} NOT NULL DEFAULT 0
+    work {int} NOT NULL DEFAULT 0,
+    owner TEXT
 );
 CREATE TABLE IF NOT EXISTS tasks (
     id TEXT PRIMARY KEY,
@@ -164,8 +166,9 @@ class SqliteEngine:
             schema = SCHEMA.format(int="INTEGER", blob="BLOB")
             self._db = open_database(data_dir, self.path, schema)
             columns = {row[1] for row in self._db.execute("PRAGMA table_info(jobs)")}
-            if "work" not in columns:  # a queue made before jobs had their estimated work
-                self._db.execute(f"ALTER TABLE jobs ADD COLUMN {WORK_COLUMN.format(int='INTEGER')}")
+            for name, column in ADDED_COLUMNS.items():
+                if name not in columns:  # a queue made before the column existed
+                    self._db.execute(f"ALTER TABLE jobs ADD COLUMN {column.format(int='INTEGER')}")
         except BaseException:
             os.close(self._owner)
             raise
@@ -247,9 +250,10 @@ class PostgresEngine:
         schema = SCHEMA.format(int="BIGINT", blob="BYTEA")
         statements = [s for s in schema.split(";") if s.strip()]
         statements.append("CREATE SEQUENCE IF NOT EXISTS task_seq")
-        statements.append(
-            f"ALTER TABLE jobs ADD COLUMN IF NOT EXISTS {WORK_COLUMN.format(int='BIGINT')}"
-        )
+        statements += [
+            f"ALTER TABLE jobs ADD COLUMN IF NOT EXISTS {column.format(int='BIGINT')}"
+            for column in ADDED_COLUMNS.values()
+        ]
         try:
             with self.transaction() as db:
                 db.execute("SELECT pg_advisory_xact_lock(7447)")

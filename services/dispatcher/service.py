@@ -253,7 +253,7 @@ class Dispatcher:
 
     # -- handlers ----------------------------------------------------------------------------
 
-    def _submit(self, request: SubmitRequest, _who: str) -> Message:
+    def _submit(self, request: SubmitRequest, who: str) -> Message:
         try:
             blobs = job_request_blobs(request)
         except ValueError as exc:
@@ -269,7 +269,7 @@ class Dispatcher:
         work = self._admit(request, blobs["mesh"])
         base = {name: self.store.put_blob(data) for name, data in blobs.items()}
         job_id, duplicate, outcome = self.store.submit(
-            key, request.part_name, base, time.time_ns(), work
+            key, request.part_name, base, time.time_ns(), work, who
         )
         if duplicate:  # a submit with the same key came first, between the check and here
             self._same_request(request, job_id, base)
@@ -458,8 +458,16 @@ class Dispatcher:
         self._publish(outcome)
         return Ack()
 
-    def _status(self, request: StatusRequest, _who: str) -> Message:
-        job = self.store.job(request.job_id)
+    def _job_for(self, job_id: str, who: str) -> dict[str, Any] | None:
+        """The job, if ``who`` may see it: on a secure bus a client sees only the jobs it
+        submitted (another's is as absent as a missing one); operators and bridges see all."""
+        job = self.store.job(job_id)
+        if job is None or not self.bus.config.secure or job["owner"] in (None, who):
+            return job
+        return None if Identity.parse(who).role == "client" else job
+
+    def _status(self, request: StatusRequest, who: str) -> Message:
+        job = self._job_for(request.job_id, who)
         if job is None:
             return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
         return JobStatus(
@@ -476,8 +484,8 @@ class Dispatcher:
             / 1e9,
         )
 
-    def _result(self, request: StatusRequest, _who: str) -> Message:
-        job = self.store.job(request.job_id)
+    def _result(self, request: StatusRequest, who: str) -> Message:
+        job = self._job_for(request.job_id, who)
         if job is None:
             return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
         if job["state"] != "done":
@@ -495,7 +503,9 @@ class Dispatcher:
             execution_json=report.decode() if report else None,
         )
 
-    def _cancel(self, request: CancelRequest, _who: str) -> Message:
+    def _cancel(self, request: CancelRequest, who: str) -> Message:
+        if self._job_for(request.job_id, who) is None:
+            return ErrorReply(error="not_found", message=f"no job {request.job_id!r}")
         outcome = self.store.cancel(request.job_id, time.time_ns())
         if not outcome.ok:
             return self._refused(outcome)

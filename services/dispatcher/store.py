@@ -124,9 +124,10 @@ class Store:
         base_blobs: dict[str, str],
         now_ns: int,
         work: int = 0,
+        owner: str | None = None,
     ) -> tuple[str, bool, Outcome]:
-        """Create a job of estimated ``work`` (sample points; it orders leasing) and its first
-        task; the same idempotency key returns the same job."""
+        """Create a job of estimated ``work`` (sample points; it orders leasing), submitted by
+        ``owner``, and its first task; the same idempotency key returns the same job."""
         with self._lock, self._engine.transaction() as db:
             if idem_key is not None:
                 row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()
@@ -135,8 +136,9 @@ class Store:
             job_id = uuid.uuid4().hex[:16]
             added = db.execute(
                 "INSERT INTO jobs (id, idem_key, part_name, state, base_blobs, created_ns,"
-                " updated_ns, work) VALUES (?, ?, ?, 'running', ?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns, work),
+                " updated_ns, work, owner) VALUES (?, ?, ?, 'running', ?, ?, ?, ?, ?)"
+                " ON CONFLICT DO NOTHING",
+                (job_id, idem_key, part_name, json.dumps(base_blobs), now_ns, now_ns, work, owner),
             )
             if added.rowcount == 0:  # another dispatcher's submit with this key came first
                 row = db.execute("SELECT id FROM jobs WHERE idem_key = ?", (idem_key,)).fetchone()

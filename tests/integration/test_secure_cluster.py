@@ -49,6 +49,7 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     directory = tmp_path_factory.mktemp("certs") / "pki"
     init(directory, namespaces=(NS, "b"))
     issue(directory, Identity(NS, "worker", "thief"))
+    issue(directory, Identity(NS, "client", "other"))
     return directory
 
 
@@ -193,6 +194,27 @@ def test_a_worker_certificate_cannot_submit_cancel_or_read_results(secure: Harne
         worker.close()
     status = secure.client.wait(job, timeout_s=120)
     assert status.state == "done"
+
+
+def test_a_client_sees_and_cancels_only_its_own_jobs(secure: Harness) -> None:
+    job = secure.submit("cylinder", FAST.model_copy(update={"seed": 17}))
+    other = _as(secure, f"{NS}.client.other")
+    operator = _as(secure, f"{NS}.operator.local")
+    try:
+        for key, request in (
+            (other.keys.status, StatusRequest(job_id=job)),
+            (other.keys.result, StatusRequest(job_id=job)),
+            (other.keys.cancel, CancelRequest(job_id=job)),
+        ):
+            with pytest.raises(WireError) as hidden:  # as absent as a job that does not exist
+                other.request(key, request, Ack, timeout_s=10)
+            assert hidden.value.reply.error == "not_found"
+        seen = operator.request(operator.keys.status, StatusRequest(job_id=job), JobStatus)
+        assert seen.job_id == job  # an operator sees every job of the namespace
+    finally:
+        other.close()
+        operator.close()
+    assert secure.client.wait(job, timeout_s=120).state == "done"  # not cancelled
 
 
 def test_a_stolen_lease_id_cannot_complete_the_task(secure: Harness) -> None:

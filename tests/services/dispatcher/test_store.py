@@ -82,15 +82,15 @@ def test_the_smallest_job_is_leased_first_and_an_aged_one_before_all(
     assert store.lease(("sample",), "w", TTL, now_ns=late).job_id == newer  # type: ignore[union-attr]
 
 
-def test_a_queue_made_before_jobs_had_their_work_opens_and_gains_it(tmp_path: Path) -> None:
+def test_a_queue_made_before_jobs_had_work_and_owner_opens_and_gains_them(tmp_path: Path) -> None:
     import sqlite3
 
     from services.dispatcher.engines import SCHEMA
 
     old = SCHEMA.format(int="INTEGER", blob="BLOB").replace(
-        ",\n    work INTEGER NOT NULL DEFAULT 0", ""
+        ",\n    work INTEGER NOT NULL DEFAULT 0,\n    owner TEXT", ""
     )
-    assert "work INTEGER" not in old
+    assert "work INTEGER" not in old and "owner" not in old
     tmp_path.mkdir(exist_ok=True)
     with sqlite3.connect(tmp_path / "queue.sqlite3") as db:
         db.executescript(old)
@@ -100,7 +100,7 @@ def test_a_queue_made_before_jobs_had_their_work_opens_and_gains_it(tmp_path: Pa
         )
     store = Store(tmp_path)
     try:
-        assert store.job("j0")["work"] == 0
+        assert (store.job("j0")["work"], store.job("j0")["owner"]) == (0, None)
         assert store.job(_job(store, "new", 42, now_ns=1))["work"] == 42
     finally:
         store.close()
