@@ -3,8 +3,8 @@
 A worker pulls work with a long-polled lease query, so any number of workers share a queue
 without a broker. While it computes, a thread heartbeats its lease; a heartbeat's reply names
 the leases lost (a cancel), and a task computed in a `TaskProcess` is then stopped at once. On
-SIGTERM it stops leasing, finishes (and heartbeats) what it holds, then closes its session; a
-second SIGTERM stops the task in hand. Blobs it fetched are cached,
+SIGTERM it stops leasing, lets the task in hand finish for ``drain_s`` (heartbeating), stops it
+if it runs on (or at a second SIGTERM), then closes its session. Blobs it fetched are cached,
 so a worker reads the mesh and sample of a job once however many shards it runs. A finished
 result is kept: its complete is sent again under the same lease, with backoff, until the
 dispatcher accepts it or refuses it for good; lost transport is counted apart from task errors.
@@ -109,6 +109,9 @@ class WorkerConfig:
     task_delay_ms: int = 0
     #: Longest interval between heartbeats (s); never more than a quarter of a lease's TTL.
     heartbeat_s: float = 1.0
+    #: After SIGTERM, how long the task in hand may take to finish before it is stopped (s;
+    #: a task in a task process only) and its lease given back with the session.
+    drain_s: float = 2.0
     #: Where the MCAP audit trail of this worker goes; None records nothing.
     audit_dir: Path | None = None
     #: How long one complete, fail or blob put waits for the dispatcher's reply (s).
@@ -424,12 +427,14 @@ def _unbound(task: TaskLease, fetch: Callable[[str], bytes]) -> TaskResult:
     raise RuntimeError("worker compute used before the factory made it")
 
 
-def _stop_on(event: threading.Event, urgent: threading.Event, worker: Worker) -> None:
-    """Stop ``worker`` once ``event`` is set (a first shutdown signal: drain), and abort it
-    once ``urgent`` is (a second one: stop the task in hand now)."""
+def _stop_on(
+    event: threading.Event, urgent: threading.Event, worker: Worker, drain_s: float
+) -> None:
+    """Stop ``worker`` once ``event`` is set (a shutdown signal: drain), and abort it after
+    ``drain_s``, or at once when ``urgent`` is (a second signal: stop the task in hand now)."""
     event.wait()
     worker.stop()
-    urgent.wait()
+    urgent.wait(drain_s)
     worker.abort()
 
 
@@ -440,8 +445,8 @@ def run_worker(
     factory: Callable[[Bus, Worker], Compute] | None = None,
     isolated: bool = False,
 ) -> int:
-    """Run a worker until SIGTERM or SIGINT, then drain and close; a second signal stops the
-    task in hand at once.
+    """Run a worker until SIGTERM or SIGINT, then drain for up to ``config.drain_s`` and close;
+    a task still running then (or at a second signal) is stopped.
 
     Give ``compute``, or a ``factory`` that makes it from the open bus and the worker, for a
     stage that also publishes beside its results (the robot bridge). With ``isolated``,
@@ -469,7 +474,9 @@ def run_worker(
             worker = Worker(bus, config, compute or _unbound, process=process)
             if factory is not None:
                 worker.compute = factory(bus, worker)
-            watcher = threading.Thread(target=_stop_on, args=(stop, urgent, worker), daemon=True)
+            watcher = threading.Thread(
+                target=_stop_on, args=(stop, urgent, worker, config.drain_s), daemon=True
+            )
             watcher.start()
             worker.run()
     finally:

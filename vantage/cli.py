@@ -220,6 +220,14 @@ def _add_worker(sub: _Subparsers, state: Path) -> None:
     )
     add_field_option(
         worker,
+        "--drain-s",
+        WorkerConfig,
+        "drain_s",
+        "after SIGTERM, how long the task in hand may take to finish before it is stopped and "
+        "handed back, in seconds (default: {default})",
+    )
+    add_field_option(
+        worker,
         "--task-delay-ms",
         WorkerConfig,
         "task_delay_ms",

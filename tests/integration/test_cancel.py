@@ -27,3 +27,18 @@ def test_a_cancel_frees_the_worker_of_a_running_task(start_cluster) -> None:
     assert h.client.result(light) == in_process_plan("cylinder")
     assert h.client.status(heavy).state == "cancelled"
     assert not [e for e in h.events.seen if e.job_id == heavy and e.kind == "completed"]
+
+
+def test_sigterm_stops_a_long_task_after_the_drain_time(start_cluster) -> None:
+    h = start_cluster(segmenters=1, segmenter_args=("--drain-s", "1"))
+    heavy = h.submit("cylinder", HEAVY)
+    h.events.wait_for(lambda e: e.kind == "leased" and e.job_id == heavy, timeout_s=60)
+    process = h.cluster.children["segmenter-0"].process
+    assert process is not None
+    signalled = time.monotonic()
+    process.terminate()
+    assert process.wait(timeout=30) == 0  # the sampling alone takes about a minute
+    print(f"segmenter exited {time.monotonic() - signalled:.2f} s after SIGTERM")
+    requeued = h.events.wait_for(lambda e: e.kind == "requeued" and e.job_id == heavy)
+    assert requeued.stage == "sample"  # handed back, for the restarted segmenter
+    h.client.cancel(heavy)

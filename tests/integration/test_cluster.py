@@ -237,7 +237,7 @@ def test_bad_requests_get_clear_errors_and_the_service_keeps_serving(start_clust
 
 
 def test_sigterm_drains_a_worker_and_up_leaves_no_process(start_cluster, tmp_path) -> None:
-    h = start_cluster(segmenters=1, segmenter_args=("--task-delay-ms", "800"))
+    h = start_cluster(segmenters=1, segmenter_args=("--task-delay-ms", "800", "--drain-s", "60"))
     job = h.submit("cylinder")
     process = h.cluster.children["segmenter-0"].process
     assert process is not None

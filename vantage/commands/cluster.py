@@ -82,6 +82,7 @@ def worker(args: argparse.Namespace) -> int:
         worker_id=args.worker_id or default_worker_id(args.kind),
         task_delay_ms=args.task_delay_ms,
         heartbeat_s=args.heartbeat_s,
+        drain_s=args.drain_s,
         audit_dir=args.audit_dir,
     )
     if args.kind == "robot_bridge":
