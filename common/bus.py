@@ -163,6 +163,8 @@ class BusConfig:
         section: dict[str, Any] = {
             "root_ca_certificate": str(tls.ca),
             "enable_mtls": True,
+            # a link ends when the peer's certificate expires, not whenever it next reconnects
+            "close_link_on_expiration": True,
             "connect_certificate": str(tls.cert),
             "connect_private_key": str(tls.key),
         }
