@@ -28,6 +28,7 @@ __all__ = [
     "job_of",
     "load_records",
     "republish",
+    "said_by",
     "timeline",
     "verify",
 ]
@@ -90,7 +91,7 @@ _ASKED = {
 }
 
 
-def _by(record: AuditRecord, identity: str | None = None) -> str:
+def said_by(record: AuditRecord, identity: str | None = None) -> str:
     """Who a record names (or ``identity``), marked when no router authenticated it."""
     who = identity or record.identity
     return who + ("" if record.authenticated else " (unauthenticated)")
@@ -127,7 +128,14 @@ def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
     start = mine[0].log_time_ns
     rows = [
         TimelineRow(
-            (r.log_time_ns - start) / 1e9, r.service, _ASKED[r.topic], None, None, None, "", _by(r)
+            (r.log_time_ns - start) / 1e9,
+            r.service,
+            _ASKED[r.topic],
+            None,
+            None,
+            None,
+            "",
+            said_by(r),
         )
         for r in _asked(records, job_id, (start, mine[-1].log_time_ns))
     ]
@@ -154,7 +162,7 @@ def timeline(records: list[AuditRecord], job_id: str) -> list[TimelineRow]:
                 e.get("shard"),
                 e.get("worker_id"),
                 detail,
-                _by(r, str(e["worker_id"]).split("/")[0]) if e.get("worker_id") else None,
+                said_by(r, str(e["worker_id"]).split("/")[0]) if e.get("worker_id") else None,
             )
         )
     return sorted(rows, key=lambda row: row.time_s)

@@ -382,15 +382,9 @@ class Dispatcher:
     def _heartbeat(self, beat: Heartbeat, who: str) -> Message:
         """Extend the sender's leases named (a lease id another identity holds is not), and
         name those no longer held, so that their worker stops computing them at once."""
-        holder, now = f"{who}/{beat.worker_id}", time.time_ns()
-        if self.store.heartbeat(beat.lease_ids, holder, self._ttl_ns, now) == len(beat.lease_ids):
-            return HeartbeatReply()
-        lost = tuple(
-            lease
-            for lease in beat.lease_ids
-            if not self.store.heartbeat((lease,), holder, self._ttl_ns, now)
-        )
-        return HeartbeatReply(lost=lost)
+        holder = f"{who}/{beat.worker_id}"
+        held = self.store.heartbeat(beat.lease_ids, holder, self._ttl_ns, time.time_ns())
+        return HeartbeatReply(lost=tuple(lease for lease in beat.lease_ids if lease not in held))
 
     def _worker_gone(self, token: str) -> None:
         """A worker's liveliness token dropped (it died): requeue its tasks at once, rather

@@ -245,18 +245,21 @@ class Store:
             )
             return _row(db.execute("SELECT * FROM tasks WHERE id = ?", (row["id"],)).fetchone())
 
-    def heartbeat(self, lease_ids: tuple[str, ...], worker: str, ttl_ns: int, now_ns: int) -> int:
-        """Extend the live leases named that ``worker`` holds; returns how many were extended."""
+    def heartbeat(
+        self, lease_ids: tuple[str, ...], worker: str, ttl_ns: int, now_ns: int
+    ) -> set[str]:
+        """Extend the live leases named that ``worker`` holds; returns those extended."""
         if not lease_ids:
-            return 0
+            return set()
         marks = ",".join("?" * len(lease_ids))
         with self._lock, self._engine.transaction() as db:
             cur = db.execute(
                 f"UPDATE tasks SET lease_expires_ns = ? WHERE state = 'leased'"
-                f" AND lease_expires_ns > ? AND worker = ? AND lease_id IN ({marks})",
+                f" AND lease_expires_ns > ? AND worker = ? AND lease_id IN ({marks})"
+                " RETURNING lease_id",
                 (now_ns + ttl_ns, now_ns, worker, *lease_ids),
             )
-            return cur.rowcount
+            return {row["lease_id"] for row in cur.fetchall()}
 
     def _held(
         self, db: Db, lease_id: str, task_id: str, now_ns: int, holder: str | None

@@ -10,11 +10,17 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from common.errors import CameraError, MeshError, UnitsError, VantageError
 
-__all__ = ["USAGE", "CommandError", "Problem", "explain", "first_problem"]
+if TYPE_CHECKING:
+    from pydantic import BaseModel
+
+M = TypeVar("M", bound="BaseModel")
+
+__all__ = ["USAGE", "CommandError", "Problem", "explain", "first_problem", "read_model"]
 
 #: Exit code of a command that cannot work as given; 1 is a command that failed.
 USAGE = 2
@@ -146,3 +152,24 @@ def _message(error: dict[str, Any]) -> str:
 def _shown(value: object) -> str:
     """A value as the user typed it: ``0.0`` as ``0``."""
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def read_model(path: Path, model: type[M], *, noun: str, kind: str, fix: str) -> M:
+    """The JSON file ``path`` as ``model`` (a pydantic model); a missing, unreadable or other
+    file is a usage `CommandError` naming it (as ``noun``, or not ``kind``), its first
+    problem and ``fix``."""
+    from pydantic import ValidationError
+
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CommandError(f"{path}: no such {noun}: {fix}", usage=True) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) else "not text"
+        raise CommandError(f"{path}: cannot read it ({reason}): {fix}", usage=True) from None
+    try:
+        return model.model_validate_json(text)
+    except ValidationError as exc:
+        raise CommandError(
+            f"{path} is not {kind} ({first_problem(exc)}): {fix}", usage=True
+        ) from None

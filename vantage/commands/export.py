@@ -114,26 +114,12 @@ def export(args: argparse.Namespace) -> int:
 
 def _read_report(path: Path) -> ExecutionReport:
     """The execution report ``path``; a missing or other file is a usage `CommandError`."""
-    from pydantic import ValidationError
-
     from common.execution import ExecutionReport
-    from vantage.commands.errors import first_problem
+    from vantage.commands.errors import read_model
 
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CommandError(f"{path}: no such execution report: {_REPORT_FIX}", usage=True) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) else "not text"
-        raise CommandError(
-            f"{path}: cannot read it ({reason}): {_REPORT_FIX}", usage=True
-        ) from None
-    try:
-        return ExecutionReport.model_validate_json(text)
-    except ValidationError as exc:
-        raise CommandError(
-            f"{path} is not an execution report ({first_problem(exc)}): {_REPORT_FIX}", usage=True
-        ) from None
+    return read_model(
+        path, ExecutionReport, noun="execution report", kind="an execution report", fix=_REPORT_FIX
+    )
 
 
 def _part_name(execution: Path, plan: Path | None, plan_sha256: str) -> str | None:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from common.models import Plan
-from vantage.commands.errors import CommandError, first_problem
+from vantage.commands.errors import read_model
 from vantage.commands.rebuild import rebuild_run
 
 __all__ = ["read_plan", "summary_line", "write_plan"]
@@ -20,22 +20,7 @@ _PLAN_FIX = "give the plan JSON that `vantage plan` or `vantage run` wrote (--ou
 def read_plan(path: Path) -> Plan:
     """The plan file ``path``; a missing, unreadable or other file is a usage `CommandError`
     that names it and its first problem."""
-    from pydantic import ValidationError
-
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CommandError(f"{path}: no such plan file: {_PLAN_FIX}", usage=True) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) else "not text"
-        raise CommandError(f"{path}: cannot read it ({reason}): {_PLAN_FIX}", usage=True) from None
-    try:
-        return Plan.model_validate_json(text)
-    except ValidationError as exc:
-        problem = first_problem(exc)
-        raise CommandError(
-            f"{path} is not a Vantage plan ({problem}): {_PLAN_FIX}", usage=True
-        ) from None
+    return read_model(path, Plan, noun="plan file", kind="a Vantage plan", fix=_PLAN_FIX)
 
 
 def write_plan(

@@ -119,13 +119,10 @@ def _summary(job: str, events: list[dict[str, Any]], replied_ns: int | None) -> 
     return JobSummary(job, part, start, state, took)
 
 
-def said_by(record: AuditRecord) -> str:
-    """Who a record's key names, and whether the router authenticated it."""
-    return record.identity + ("" if record.authenticated else " (unauthenticated)")
-
-
 def rejected_lines(records: list[AuditRecord]) -> list[str]:
     """One line per payload recorded as rejected (it did not parse as its key's message)."""
+    from vantage.replay import said_by
+
     lines = []
     for r in records:
         if r.rejected:

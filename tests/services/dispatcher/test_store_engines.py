@@ -95,8 +95,8 @@ def test_heartbeats_hold_a_lease_and_a_departed_worker_gives_it_back_at_once(
     _submit(store)
     task = store.lease(("sample",), "me/w", TTL, now_ns=0)
     assert task is not None and task.lease_id is not None
-    assert store.heartbeat((task.lease_id,), "thief/w", TTL, now_ns=TTL // 2) == 0
-    assert store.heartbeat((task.lease_id,), "me/w", TTL, now_ns=TTL // 2) == 1
+    assert store.heartbeat((task.lease_id,), "thief/w", TTL, now_ns=TTL // 2) == set()
+    assert store.heartbeat((task.lease_id,), "me/w", TTL, now_ns=TTL // 2) == {task.lease_id}
     assert store.expire(now_ns=TTL).events == ()  # extended to 1.5 TTL
     refused = store.complete(task.lease_id, task.id, {}, {}, now_ns=TTL, holder="thief")
     assert not refused.ok and "not held by thief" in refused.reason
